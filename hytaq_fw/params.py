@@ -1,0 +1,603 @@
+"""Parameters: declarations, the run-time table, defaults files and the store.
+
+Like ArduPilot's AP_Param: every parameter is declared once next to the code
+that owns it (`param(...)` gives a `ParamDef`), the vehicle gathers the
+declarations into one `ParamTable` whose indices are fixed by name order, the
+defaults come from the declarations and from `.parm`/`.param` files, and the
+values changed at run time persist in `STATE_DIR/eeprom.parm` (`ParamStore`).
+
+REAL32 values are kept as the firmware's float32 would hold them, written as
+the shortest decimal that survives the float32 round trip (0.1 stays 0.1, and
+0.1 received as a float32 from a ground station is 0.1 again).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import numbers
+import os
+import re
+import struct
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = [
+    "ParamType",
+    "ParamDef",
+    "param",
+    "ParamTable",
+    "ParamError",
+    "ParamFileError",
+    "parse_param_file",
+    "ParamStore",
+    "render_param_reference",
+]
+
+
+class ParamType(enum.IntEnum):
+    """Storage type of a parameter; the values are MAVLink's MAV_PARAM_TYPE."""
+
+    UINT8 = 1
+    INT8 = 2
+    UINT16 = 3
+    INT16 = 4
+    UINT32 = 5
+    INT32 = 6
+    REAL32 = 9
+
+
+_INT_LIMITS = {
+    ParamType.UINT8: (0, 0xFF),
+    ParamType.INT8: (-0x80, 0x7F),
+    ParamType.UINT16: (0, 0xFFFF),
+    ParamType.INT16: (-0x8000, 0x7FFF),
+    ParamType.UINT32: (0, 0xFFFFFFFF),
+    ParamType.INT32: (-0x80000000, 0x7FFFFFFF),
+}
+_FLT32_MAX = 3.4028234663852886e38
+_F32 = struct.Struct("<f")
+_NAME_RE = re.compile(r"[A-Z][A-Z0-9_]{0,15}\Z")
+_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_SEPARATORS_RE = re.compile(r"[\s,=]+")
+
+
+class ParamError(ValueError):
+    """A parameter value or declaration was refused (message names the parameter)."""
+
+
+class ParamFileError(ValueError):
+    """A parameter file could not be used; `str()` is ``path:line: message``.
+
+    `line` is 1-based; 0 means the file as a whole (unreadable, for instance).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], line: int, message: str) -> None:
+        self.path = path
+        self.line = line
+        self.message = message
+        super().__init__(f"{path}:{line}: {message}")
+
+
+def _float32(value: float) -> float:
+    """`value` rounded to the nearest float32, as a Python float."""
+    return _F32.unpack(_F32.pack(value))[0]
+
+
+def _canonical_real32(value: float) -> float:
+    """The shortest decimal that rounds to the same float32 as `value`.
+
+    Six significant digits always suffice when any shorter decimal does, and
+    nine always suffice.
+    """
+    f32 = _float32(value)
+    for digits in (6, 7, 8):
+        candidate = float(f"{f32:.{digits}g}")
+        if _float32(candidate) == f32:
+            return candidate
+    return float(f"{f32:.9g}")
+
+
+def _fmt(value: float | int) -> str:
+    """Readable exact form of a value for messages and documents."""
+    if isinstance(value, float):
+        if value.is_integer() and abs(value) < 1e15:
+            return str(int(value))
+        return repr(value)
+    return str(value)
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    """Declaration of one parameter (ArduPilot's @Param block).
+
+    `values` are the enum labels (ArduPilot @Values) as ``(value, label)``.
+    Construction validates the declaration and raises `ParamError`; REAL32
+    numbers are stored in their float32 canonical form.
+    """
+
+    name: str
+    ptype: ParamType
+    default: float | int
+    minimum: float
+    maximum: float
+    units: str
+    description: str
+    values: tuple[tuple[int, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        name = self.name
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            raise ParamError(
+                f"{name!r}: a parameter name is 1-16 characters of A-Z, 0-9 and _, "
+                "starting with a letter"
+            )
+        try:
+            ptype = ParamType(self.ptype)
+        except ValueError:
+            raise ParamError(f"{name}: unknown parameter type {self.ptype!r}") from None
+        lo, hi = self.minimum, self.maximum
+        if not (_is_real(lo) and _is_real(hi) and math.isfinite(lo) and math.isfinite(hi)):
+            raise ParamError(f"{name}: range {lo!r} .. {hi!r} must be two finite numbers")
+        if lo > hi:
+            raise ParamError(f"{name}: empty range {_fmt(lo)} .. {_fmt(hi)}")
+        default = self.default
+        if ptype is ParamType.REAL32:
+            if lo < -_FLT32_MAX or hi > _FLT32_MAX:
+                raise ParamError(f"{name}: range {_fmt(lo)} .. {_fmt(hi)} exceeds float32")
+            if not (_is_real(default) and math.isfinite(default)):
+                raise ParamError(f"{name}: default {default!r} is not a finite number")
+            lo, hi = _canonical_real32(lo), _canonical_real32(hi)
+            default = _canonical_real32(default)
+        else:
+            type_lo, type_hi = _INT_LIMITS[ptype]
+            if lo < type_lo or hi > type_hi:
+                raise ParamError(
+                    f"{name}: range {_fmt(lo)} .. {_fmt(hi)} exceeds {ptype.name} "
+                    f"({type_lo} .. {type_hi})"
+                )
+            if not isinstance(default, int) or isinstance(default, bool):
+                raise ParamError(f"{name}: default {default!r} of an {ptype.name} must be an int")
+        if not lo <= default <= hi:
+            raise ParamError(
+                f"{name}: default {_fmt(default)} outside range {_fmt(lo)} .. {_fmt(hi)}"
+            )
+        if not isinstance(self.units, str):
+            raise ParamError(f"{name}: units must be a string")
+        if not isinstance(self.description, str) or not self.description.strip() or (
+            "\n" in self.description
+        ):
+            raise ParamError(f"{name}: the description must be one non-empty line")
+        values = tuple((v, label) for v, label in self.values)
+        seen: set[int] = set()
+        for v, label in values:
+            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi or v in seen:
+                raise ParamError(f"{name}: enum value {v!r} is not a new int inside the range")
+            if not isinstance(label, str) or not label.strip():
+                raise ParamError(f"{name}: enum value {v} needs a label")
+            seen.add(v)
+        object.__setattr__(self, "ptype", ptype)
+        object.__setattr__(self, "minimum", lo)
+        object.__setattr__(self, "maximum", hi)
+        object.__setattr__(self, "default", default)
+        object.__setattr__(self, "values", values)
+
+    def coerce(self, value: object, source: str = "") -> float | int:
+        """`value` converted to this parameter's type, or `ParamError`.
+
+        Integer types take integral numbers only (3.0 is 3, 3.5 is refused);
+        REAL32 takes any finite number and keeps its float32 canonical form.
+        Values outside the range, NaN and infinities are refused.
+        """
+        problem = None
+        result: float | int = 0
+        if not _is_real(value):
+            problem = "is not a number"
+        else:
+            try:
+                x = float(value)  # type: ignore[arg-type]
+            except OverflowError:
+                x = math.inf
+            if not math.isfinite(x):
+                problem = "is not a finite number"
+            elif self.ptype is ParamType.REAL32:
+                if abs(x) > _FLT32_MAX:
+                    problem = "is out of range"
+                else:
+                    result = _canonical_real32(x)
+            elif isinstance(value, int):
+                result = value
+            elif not x.is_integer():
+                problem = f"is not an integer ({self.ptype.name})"
+            else:
+                result = int(x)
+        if problem is None and not self.minimum <= result <= self.maximum:
+            problem = "is out of range"
+        if problem is not None:
+            shown = _fmt(value) if _is_real(value) else repr(value)
+            origin = f" (from {source})" if source else ""
+            raise ParamError(
+                f"{self.name}: {shown} {problem} (range {_fmt(self.minimum)} .. "
+                f"{_fmt(self.maximum)}){origin}"
+            )
+        return result
+
+
+def param(
+    name: str,
+    ptype: ParamType,
+    default: float | int,
+    lo: float,
+    hi: float,
+    units: str,
+    description: str,
+    values: Iterable[tuple[int, str]] = (),
+) -> ParamDef:
+    """Declare a parameter; raises `ParamError` for an invalid declaration.
+
+    Parameters
+    ----------
+    name : ArduPilot-style name, at most 16 characters of ``[A-Z0-9_]``.
+    ptype : storage type; integer types need an int default.
+    default : value when neither a defaults file nor the store says otherwise.
+    lo, hi : accepted range, inclusive.
+    units : unit symbol as ArduPilot's @Units ("m/s", "Hz", "PWM"), or "".
+    description : one line saying what it does.
+    values : enum labels, ``[(0, "Disabled"), (1, "Enabled")]``.
+    """
+    return ParamDef(name, ptype, default, lo, hi, units, description, tuple(values))
+
+
+class ParamTable:
+    """All of the vehicle's parameters: definitions, defaults, current values.
+
+    Indices follow name order, so they are stable for a given set of
+    parameters as ArduPilot's are. The hot path reads `values` directly; every
+    change goes through `set` (or `set_default`) and is announced to listeners.
+    """
+
+    __slots__ = ("values", "names", "_defs", "_index", "_defaults", "_user_set", "_listeners")
+
+    def __init__(self, defs: Iterable[ParamDef]) -> None:
+        by_name: dict[str, ParamDef] = {}
+        for d in defs:
+            if d.name in by_name:
+                raise ParamError(f"{d.name}: declared twice")
+            by_name[d.name] = d
+        self.names: tuple[str, ...] = tuple(sorted(by_name))
+        self._defs = {n: by_name[n] for n in self.names}
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self._defaults: dict[str, float | int] = {n: d.default for n, d in self._defs.items()}
+        self.values: dict[str, float | int] = dict(self._defaults)
+        self._user_set: set[str] = set()
+        self._listeners: list[Callable[[str, float | int], None]] = []
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._defs
+
+    def _def(self, name: str) -> ParamDef:
+        try:
+            return self._defs[name]
+        except KeyError:
+            raise ParamError(f"{name}: unknown parameter") from None
+
+    def index_of(self, name: str) -> int:
+        """Index of `name` (PARAM_VALUE.param_index)."""
+        self._def(name)
+        return self._index[name]
+
+    def name_at(self, index: int) -> str:
+        """Name of the parameter at `index`."""
+        if not 0 <= index < len(self.names):
+            raise ParamError(f"index {index}: no such parameter (0 .. {len(self.names) - 1})")
+        return self.names[index]
+
+    def definition(self, name: str) -> ParamDef:
+        """The declaration of `name`."""
+        return self._def(name)
+
+    def default(self, name: str) -> float | int:
+        """Current default of `name` (the declaration's, or a defaults file's)."""
+        self._def(name)
+        return self._defaults[name]
+
+    def get(self, name: str) -> float | int:
+        """Current value of `name`."""
+        self._def(name)
+        return self.values[name]
+
+    def set(self, name: str, value: object, *, source: str = "") -> float | int:
+        """Change a value at run time and return what is now stored.
+
+        Refuses (with `ParamError`, the value unchanged) unknown names, values
+        that are not numbers, NaN/inf, out-of-range values and non-integral
+        values of integer parameters. `source` says where the value came from
+        and appears in error messages. Listeners hear of actual changes only.
+        """
+        if name not in self._defs:
+            origin = f" (from {source})" if source else ""
+            raise ParamError(f"{name}: unknown parameter, value {value!r} ignored{origin}")
+        new = self._defs[name].coerce(value, source)
+        self._user_set.add(name)
+        self._store(name, new)
+        return new
+
+    def set_default(self, name: str, value: object) -> None:
+        """Change the default of `name` (from a defaults file).
+
+        The value follows unless it was set at run time (or from the store).
+        """
+        new = self._def(name).coerce(value)
+        self._defaults[name] = new
+        if name not in self._user_set:
+            self._store(name, new)
+
+    def _store(self, name: str, new: float | int) -> None:
+        if self.values[name] != new:
+            self.values[name] = new
+            for listener in self._listeners:
+                listener(name, new)
+
+    def add_listener(self, fn: Callable[[str, float | int], None]) -> None:
+        """Call ``fn(name, value)`` after every change of a value."""
+        self._listeners.append(fn)
+
+    def load_defaults(self, path: str | os.PathLike[str]) -> list[str]:
+        """Apply a `.parm`/`.param` file as defaults; later lines win.
+
+        The whole file is checked before anything is applied: a bad line or
+        value raises `ParamFileError` naming the line. Names the vehicle does
+        not have are ignored, as ArduPilot does (so a full parameter dump from
+        another vehicle loads); they come back as warning strings.
+        """
+        entries = parse_param_file(path)
+        warnings = []
+        checked = []
+        for name, value, line in entries:
+            if name not in self._defs:
+                warnings.append(f"{path}:{line}: unknown parameter {name} ignored")
+                continue
+            try:
+                checked.append((name, self._defs[name].coerce(value)))
+            except ParamError as err:
+                raise ParamFileError(path, line, str(err)) from None
+        for name, value in checked:
+            self.set_default(name, value)
+        return warnings
+
+    def changed_from_default(self) -> dict[str, float | int]:
+        """Values that differ from their defaults, in index order."""
+        defaults = self._defaults
+        return {n: v for n, v in self.values.items() if v != defaults[n]}
+
+    @staticmethod
+    def as_float(ptype: ParamType, value: float | int) -> float:
+        """The float32 that ArduPilot puts in PARAM_VALUE.param_value (a C cast)."""
+        return _float32(float(value))
+
+
+def _parse_line(text: str) -> tuple[str, float] | str | None:
+    """One line: None if blank or comment, ``(name, value)``, or a reason string."""
+    text = text.split("#", 1)[0].strip()
+    if not text:
+        return None
+    fields = [f for f in _SEPARATORS_RE.split(text) if f]
+    name = fields[0]
+    if not _NAME_RE.match(name):
+        return f"bad parameter name {name!r}"
+    if len(fields) < 2:
+        return f"{name}: missing value"
+    if len(fields) > 2:
+        return f"{name}: unexpected text after the value: {' '.join(fields[2:])!r}"
+    if not _NUMBER_RE.match(fields[1]):
+        return f"{name}: value {fields[1]!r} is not a finite number"
+    return name, float(fields[1])
+
+
+def parse_param_file(path: str | os.PathLike[str]) -> list[tuple[str, float, int]]:
+    """Read a parameter file into ``(name, value, line)`` entries, in file order.
+
+    Accepts ArduPilot `.parm` lines (``NAME VALUE``, ``NAME,VALUE`` or
+    ``NAME=VALUE``, any whitespace around the separator) and Mission Planner
+    `.param` files (``NAME,VALUE``, CRLF); ``#`` starts a comment anywhere.
+    Anything else raises `ParamFileError` with the line number.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise ParamFileError(path, 0, f"cannot read: {err.strerror or err}") from None
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    entries = []
+    for number, raw in enumerate(data.split(b"\n"), start=1):
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ParamFileError(path, number, "not a text line") from None
+        parsed = _parse_line(text)
+        if isinstance(parsed, str):
+            raise ParamFileError(path, number, parsed)
+        if parsed is not None:
+            entries.append((parsed[0], parsed[1], number))
+    return entries
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class ParamStore:
+    """The persistent store (`eeprom.parm`): values that differ from defaults.
+
+    Listens to the table; `poll` writes a change within 0.5 s of simulated
+    time (at most one write per 0.5 s under a flood). Writes are atomic: a
+    crash leaves either the old or the new store, never a mixture.
+    """
+
+    WRITE_INTERVAL_S = 0.5
+    HEADER = "# HyTAQ stored parameters: values changed from their defaults\n"
+
+    def __init__(self, table: ParamTable, path: Path) -> None:
+        self.table = table
+        self.path = Path(path)
+        self.dirty = False
+        self._on_disk: str | None = None
+        self._last_write_s: float | None = None
+        self._failing = False
+        table.add_listener(self._on_change)
+
+    def _on_change(self, name: str, value: float | int) -> None:
+        self.dirty = True
+
+    def mark_dirty(self) -> None:
+        """Ask for a write at the next due `poll` (or `flush`)."""
+        self.dirty = True
+
+    def load(self) -> list[str]:
+        """Apply the stored values; return warnings to send as STATUSTEXT.
+
+        Unknown names and refused values are skipped with a warning. A store
+        that cannot be parsed is renamed to ``eeprom.parm.corrupt-N`` and none
+        of it is applied.
+        """
+        label = self.path.name
+        if not self.path.exists():
+            self._on_disk = self.HEADER
+            return []
+        try:
+            entries = parse_param_file(self.path)
+        except ParamFileError as err:
+            n = 1
+            while (aside := self.path.with_name(f"{label}.corrupt-{n}")).exists():
+                n += 1
+            os.rename(self.path, aside)
+            _fsync_dir(self.path.parent)
+            self._on_disk = self.HEADER
+            return [f"{label} corrupt (line {err.line}: {err.message}); "
+                    f"moved to {aside.name}, using defaults"]
+        warnings = []
+        for name, value, line in entries:
+            if name not in self.table:
+                warnings.append(f"{label}:{line}: unknown parameter {name} ignored")
+                continue
+            try:
+                self.table.set(name, value, source=f"{label}:{line}")
+            except ParamError as err:
+                warnings.append(f"{err}; skipped")
+        self._on_disk = self.path.read_text(encoding="utf-8")
+        self.dirty = False
+        return warnings
+
+    def wipe(self) -> None:
+        """Erase the store (``--wipe``); corrupt copies kept aside stay."""
+        if self.path.exists():
+            self.path.unlink()
+            _fsync_dir(self.path.parent)
+        self._on_disk = self.HEADER
+
+    def render(self) -> str:
+        """The store's text for the table's current values."""
+        lines = [self.HEADER]
+        for name, value in self.table.changed_from_default().items():
+            lines.append(f"{name} {value!r}\n")
+        return "".join(lines)
+
+    def flush(self) -> bool:
+        """Write the store now if anything changed; return whether it wrote.
+
+        On an I/O error the old store stays, no temporary file is left, the
+        store stays dirty and the error propagates.
+        """
+        if not self.dirty:
+            return False
+        text = self.render()
+        if text == self._on_disk:
+            self.dirty = False
+            return False
+        directory = self.path.parent
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as tmp:
+                os.fchmod(tmp.fileno(), 0o644)
+                tmp.write(text)
+                tmp.flush()
+                os.fsync(tmp.fileno())
+            os.replace(tmp_name, self.path)
+        except BaseException:
+            Path(tmp_name).unlink(missing_ok=True)
+            raise
+        _fsync_dir(directory)
+        self._on_disk = text
+        self.dirty = False
+        return True
+
+    def poll(self, now_s: float) -> str | None:
+        """Flush when due; call often with simulated time.
+
+        Returns a warning (for STATUSTEXT) the first time a write fails;
+        failed writes are retried at the write interval.
+        """
+        if not self.dirty:
+            return None
+        last = self._last_write_s
+        if last is not None and 0.0 <= now_s - last < self.WRITE_INTERVAL_S:
+            return None
+        self._last_write_s = now_s
+        try:
+            self.flush()
+        except OSError as err:
+            first = not self._failing
+            self._failing = True
+            return f"cannot save parameters: {err.strerror or err}" if first else None
+        self._failing = False
+        return None
+
+
+def _group_of(name: str) -> str:
+    """Reference section of a name: its leading letters (RC1_MIN -> RC)."""
+    return re.match(r"[A-Z]+", name).group(0)  # type: ignore[union-attr]
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def render_param_reference(defs: Iterable[ParamDef]) -> str:
+    """Markdown reference of `defs`: one section and table per name prefix."""
+    table = ParamTable(defs)
+    groups: dict[str, list[ParamDef]] = {}
+    for name in table.names:
+        groups.setdefault(_group_of(name), []).append(table.definition(name))
+    out = [
+        "# Parameter reference\n",
+        "\n",
+        "Generated by `tools/gen_param_docs.py` from the declarations in `hytaq_fw/`;\n",
+        "do not edit by hand. Integer parameters are sent in PARAM_VALUE as a float\n",
+        f"cast, as ArduPilot does. {len(table)} parameters.\n",
+    ]
+    for group, members in groups.items():
+        out.append(f"\n## {group}\n\n")
+        out.append("| Name | Type | Default | Range | Units | Description | Values |\n")
+        out.append("|---|---|---|---|---|---|---|\n")
+        for d in members:
+            values = ", ".join(f"{v}: {label}" for v, label in d.values)
+            out.append(
+                f"| `{d.name}` | {d.ptype.name} | {_fmt(d.default)} | "
+                f"{_fmt(d.minimum)} .. {_fmt(d.maximum)} | {_cell(d.units)} | "
+                f"{_cell(d.description)} | {_cell(values)} |\n"
+            )
+    return "".join(out)
