@@ -1,0 +1,14 @@
+"""The emulated XBee radio pair and the station's serial interface (XBEE.md)."""
+
+from sitl.radio.transport import NullPort, PtyPort, TcpServerPort, open_station_port
+from sitl.radio.xbee import StationModule, VehicleUart, XbeeLink
+
+__all__ = [
+    "NullPort",
+    "PtyPort",
+    "StationModule",
+    "TcpServerPort",
+    "VehicleUart",
+    "XbeeLink",
+    "open_station_port",
+]

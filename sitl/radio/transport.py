@@ -1,0 +1,262 @@
+"""The station module's serial interface: a pty, a raw TCP server, or nothing.
+
+Every port is non-blocking and survives its host coming and going: bytes
+written while no host is attached are discarded (a serial line with nobody
+listening), and ``connection_count`` goes up each time a host attaches, which
+is when the module greets it with a modem-status frame.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import pty
+import socket
+import termios
+import tty
+from pathlib import Path
+
+_READ_CHUNK = 4096
+
+
+class NullPort:
+    """No station port (``--xbee none``): output is discarded, nothing comes in."""
+
+    name = "none"
+    connection_count = 0
+    connected = False
+    bytes_discarded = 0
+
+    def read(self) -> bytes:
+        """Nothing ever arrives."""
+        return b""
+
+    def write(self, data: bytes) -> None:
+        """Discard `data`."""
+        self.bytes_discarded += len(data)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class PtyPort:
+    """A pseudo-terminal whose slave is the station's serial device.
+
+    The slave is put in raw mode before anyone can open it, so XON/XOFF
+    (0x11/0x13), CR and other control bytes pass untouched, and again after
+    each host closes it. A host is attached while the slave is open: the
+    master then reads EAGAIN instead of EIO.
+
+    Parameters
+    ----------
+    link : str or None
+        Also create a symlink at this path (an existing symlink is replaced;
+        any other file there is an error).
+    """
+
+    def __init__(self, link: str | None = None) -> None:
+        self._master, slave = pty.openpty()
+        try:
+            tty.setraw(slave)
+            self.device = os.ttyname(slave)
+        finally:
+            os.close(slave)
+        os.set_blocking(self._master, False)
+        self._link = None
+        if link:
+            try:
+                self._make_link(Path(link))
+            except (OSError, ValueError):
+                os.close(self._master)
+                raise
+        self.name = str(self._link) if self._link else self.device
+        self.connected = False
+        self.connection_count = 0
+        self.bytes_discarded = 0
+
+    def _make_link(self, path: Path) -> None:
+        if path.is_symlink():
+            path.unlink()
+        elif path.exists():
+            raise ValueError(f"--xbee pty:{path}: {path} exists and is not a symlink")
+        path.symlink_to(self.device)
+        self._link = path
+
+    def read(self) -> bytes:
+        """Bytes from the host; also notices it attaching or leaving."""
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(self._master, _READ_CHUNK)
+            except BlockingIOError:
+                self._set_connected(True)
+                break
+            except OSError as exc:
+                if exc.errno != errno.EIO:
+                    raise
+                self._set_connected(False)
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        """Send `data` to the host; what it cannot take is lost, as on a UART."""
+        if not self.connected:
+            self.bytes_discarded += len(data)
+            return
+        try:
+            n = os.write(self._master, data)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            self._set_connected(False)
+            n = 0
+        self.bytes_discarded += len(data) - n
+
+    def _set_connected(self, connected: bool) -> None:
+        if connected and not self.connected:
+            self.connection_count += 1
+        elif not connected and self.connected:
+            self._reset_line()
+        self.connected = connected
+
+    def _reset_line(self) -> None:
+        """After a host leaves: drop what it left unread, raw mode again.
+
+        Bytes written just before the master noticed the hangup would
+        otherwise reach the next host; and that host may have changed the
+        line settings.
+        """
+        try:
+            termios.tcflush(self._master, termios.TCIOFLUSH)
+        except termios.error:
+            pass
+        try:
+            fd = os.open(self.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return
+        try:
+            tty.setraw(fd)
+        finally:
+            os.close(fd)
+
+    def close(self) -> None:
+        """Close the pty and remove the symlink."""
+        if self._link is not None:
+            try:
+                if self._link.is_symlink():
+                    self._link.unlink()
+            except OSError:
+                pass
+            self._link = None
+        if self._master >= 0:
+            os.close(self._master)
+            self._master = -1
+
+
+class TcpServerPort:
+    """A raw TCP server (pyserial ``socket://HOST:PORT``), one host at a time.
+
+    A connection that arrives while another is open waits in the backlog and
+    is taken as soon as the first one closes.
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        self._server = socket.create_server((host, port), backlog=4)
+        self._server.setblocking(False)
+        real_host, real_port = self._server.getsockname()[:2]
+        self.name = f"tcp:{host}:{real_port}"
+        self.address = (real_host, real_port)
+        self._client: socket.socket | None = None
+        self.connection_count = 0
+        self.bytes_discarded = 0
+
+    @property
+    def connected(self) -> bool:
+        """A host is attached."""
+        return self._client is not None
+
+    def _accept(self) -> None:
+        try:
+            client, _ = self._server.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        client.setblocking(False)
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._client = client
+        self.connection_count += 1
+
+    def _drop_client(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def read(self) -> bytes:
+        """Bytes from the host; accepts a waiting host when none is attached."""
+        if self._client is None:
+            self._accept()
+            if self._client is None:
+                return b""
+        chunks = []
+        while True:
+            try:
+                chunk = self._client.recv(_READ_CHUNK)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self._drop_client()
+                break
+            if not chunk:
+                self._drop_client()
+                break
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        """Send `data`; what the host's socket cannot take is lost."""
+        if self._client is None:
+            self.bytes_discarded += len(data)
+            return
+        try:
+            n = self._client.send(data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            self._drop_client()
+            n = 0
+        self.bytes_discarded += len(data) - n
+
+    def close(self) -> None:
+        """Close the client and the server socket."""
+        self._drop_client()
+        self._server.close()
+
+
+def open_station_port(spec: str) -> NullPort | PtyPort | TcpServerPort:
+    """Open the port named by an ``--xbee`` spec.
+
+    ``pty``, ``pty:LINK``, ``tcp:HOST:PORT`` (port 0 picks a free one; the
+    port's ``name`` shows the real one) or ``none``.
+
+    Raises
+    ------
+    ValueError
+        A malformed spec, or a LINK path taken by something else.
+    OSError
+        The pty or socket could not be opened (e.g. address in use).
+    """
+    kind, _, rest = spec.partition(":")
+    if kind == "none" and not rest:
+        return NullPort()
+    if kind == "pty":
+        return PtyPort(rest or None)
+    if kind == "tcp":
+        host, sep, port_text = rest.rpartition(":")
+        host = host.strip("[]")
+        if sep and host and port_text.isdigit() and int(port_text) <= 65535:
+            return TcpServerPort(host, int(port_text))
+    raise ValueError(f"bad --xbee value {spec!r}: expected pty, pty:LINK, tcp:HOST:PORT or none")
