@@ -1,0 +1,206 @@
+"""One MAVLink channel: a serial port, its frame parser, encoders and counters.
+
+Incoming bytes are split into MAVLink 1/2 frames here and decoded by
+pymavlink's generated `ardupilotmega` code; outgoing messages are packed by
+pymavlink into a per-channel buffer that `flush` hands to the port once per
+GCS update. Each channel has its own sequence numbers, shared by the
+`ardupilotmega` encoder and the `all`-dialect one used for the standard-modes
+messages (AVAILABLE_MODES, CURRENT_MODE, AVAILABLE_MODES_MONITOR).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import all as mavlink_all
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from hytaq_fw.hal import SerialPort
+
+COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+
+_STX_V1 = mavlink.PROTOCOL_MARKER_V1
+_STX_V2 = mavlink.PROTOCOL_MARKER_V2
+_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+DROP_REASONS = ("bad_crc", "truncated", "garbage", "unknown_id")
+
+
+def frame_length(buf: bytes | bytearray, start: int) -> int:
+    """Length in bytes of the MAVLink frame whose start marker is at `start`.
+
+    Returns 0 while too few bytes are there to know. The caller guarantees
+    that ``buf[start]`` is a v1 (0xFE) or v2 (0xFD) start marker.
+    """
+    have = len(buf) - start
+    if buf[start] == _STX_V1:
+        return buf[start + 1] + 8 if have >= 2 else 0
+    if have < 3:
+        return 0
+    signature = 13 if buf[start + 2] & _IFLAG_SIGNED else 0
+    return buf[start + 1] + 12 + signature
+
+
+def next_marker(buf: bytes | bytearray, start: int) -> int:
+    """Index of the first start marker at or after `start`, or len(buf)."""
+    v1 = buf.find(b"\xfe", start)
+    v2 = buf.find(b"\xfd", start)
+    if v1 < 0:
+        return v2 if v2 >= 0 else len(buf)
+    return v1 if v2 < 0 or v1 < v2 else v2
+
+
+@dataclass(slots=True)
+class ChannelStats:
+    """Counters of one channel.
+
+    `dropped` counts input dropped by reason: ``bad_crc`` (a frame failing
+    its checksum or with unknown flags), ``truncated`` (a frame cut short by
+    the start of the next one), ``garbage`` (runs of bytes outside any frame)
+    and ``unknown_id`` (a well-formed frame of a message the dialect lacks).
+    `tx_dropped` counts frames the port refused (no peer, or its buffer full).
+    """
+
+    rx_frames: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0
+    dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
+
+
+class FrameParser:
+    """Splits a byte stream into frames and decodes them; never raises.
+
+    Unlike pymavlink's own parser, a frame that fails its checksum costs only
+    its start byte: scanning resumes inside it, so a truncated frame does not
+    take the next good frame with it.
+    """
+
+    __slots__ = ("_mav", "_buf", "_dropped", "_pending", "_pending_end")
+
+    def __init__(self, mav: mavlink.MAVLink, dropped: dict[str, int]) -> None:
+        self._mav = mav
+        self._buf = bytearray()
+        self._dropped = dropped
+        # A rejected frame whose reason is not known yet: if a good frame
+        # starts inside its span it was truncated, otherwise `_pending`.
+        self._pending: str | None = None
+        self._pending_end = 0
+
+    def _settle(self, reason: str) -> None:
+        self._dropped[reason] += 1
+        self._pending = None
+
+    def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Decoded messages completed by `data`, in order."""
+        buf = self._buf
+        buf += data
+        n = len(buf)
+        out = []
+        i = 0
+        while i < n:
+            if self._pending is not None and i >= self._pending_end:
+                self._settle(self._pending)
+            b = buf[i]
+            if b != _STX_V1 and b != _STX_V2:
+                j = next_marker(buf, i)
+                if self._pending is not None and j > self._pending_end:
+                    self._settle(self._pending)
+                if self._pending is None:
+                    self._dropped["garbage"] += 1
+                i = j
+                continue
+            length = frame_length(buf, i)
+            if length == 0 or n - i < length:
+                break
+            reason = None
+            msg = None
+            if b == _STX_V2 and buf[i + 2] & ~_IFLAG_SIGNED:
+                reason = "bad_crc"
+            else:
+                try:
+                    msg = self._mav.decode(buf[i:i + length])
+                except mavlink.MAVError:
+                    reason = "bad_crc"
+                else:
+                    if isinstance(msg, mavlink.MAVLink_unknown):
+                        reason = "unknown_id"
+            if reason is not None:
+                if self._pending is None:
+                    self._pending = reason
+                    self._pending_end = i + length
+                i += 1
+                continue
+            if self._pending is not None:
+                self._settle("truncated")
+            out.append(msg)
+            i += length
+        del buf[:i]
+        self._pending_end -= i
+        return out
+
+
+class _TxBuffer(bytearray):
+    """The `file` pymavlink's encoders write packed frames to."""
+
+    def write(self, data: bytes) -> None:
+        self.extend(data)
+
+
+class Channel:
+    """A MAVLink link on one serial port (SRn_* stream rates for n = `index`)."""
+
+    def __init__(self, index: int, port: SerialPort, sysid: int) -> None:
+        self.index = index
+        self.port = port
+        self.stats = ChannelStats()
+        self._tx = _TxBuffer()
+        self.mav = mavlink.MAVLink(self._tx, sysid, COMPONENT_ID)
+        self._mav_all = mavlink_all.MAVLink(self._tx, sysid, COMPONENT_ID)
+        self._parser = FrameParser(self.mav, self.stats.dropped)
+        self._sent_before_flush = 0
+
+    @property
+    def sysid(self) -> int:
+        return self.mav.srcSystem
+
+    @sysid.setter
+    def sysid(self, value: int) -> None:
+        self.mav.srcSystem = value
+        self._mav_all.srcSystem = value
+
+    def receive(self) -> list[mavlink.MAVLink_message]:
+        """Messages that arrived since the last call."""
+        data = self.port.read()
+        if not data:
+            return []
+        msgs = self._parser.feed(data)
+        self.stats.rx_frames += len(msgs)
+        return msgs
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack an `ardupilotmega` message into the outgoing buffer."""
+        self.mav.send(msg)
+
+    def send_all_dialect(self, msg: mavlink_all.MAVLink_message) -> None:
+        """Pack a message of the `all` dialect, continuing this channel's sequence."""
+        self._mav_all.seq = self.mav.seq
+        self._mav_all.send(msg)
+        self.mav.seq = self._mav_all.seq
+        self.mav.total_packets_sent += 1
+
+    @property
+    def all_dialect(self) -> mavlink_all.MAVLink:
+        """Encoder of the `all` dialect (build messages with its ``*_encode``)."""
+        return self._mav_all
+
+    def flush(self) -> None:
+        """Hand the buffered frames to the port; count what it refused."""
+        frames = self.mav.total_packets_sent - self._sent_before_flush
+        self._sent_before_flush = self.mav.total_packets_sent
+        if not self._tx:
+            return
+        data = bytes(self._tx)
+        self._tx.clear()
+        if self.port.write(data) >= len(data):
+            self.stats.tx_frames += frames
+        else:
+            self.stats.tx_dropped += frames

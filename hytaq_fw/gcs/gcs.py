@@ -1,0 +1,310 @@
+"""The ground-station interface: ArduPilot's GCS_MAVLink for this vehicle.
+
+`GCS(vehicle, ports)` makes one MAVLink channel per serial port (channel n
+uses the `SRn_*` stream rates). The scheduler calls `update()` (50 Hz
+suggested): it reads and handles every channel's input, sends what is due
+by simulated time (`vehicle.time_us()`), and flushes each channel once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from hytaq_fw.gcs import commands, params_protocol, standard_modes, streams
+from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
+from hytaq_fw.gcs.params_protocol import ParamListSender
+from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
+from hytaq_fw.hal import SerialPort
+from hytaq_fw.params import ParamDef, ParamType, param
+
+M = mavlink
+STATUSTEXT_LEN = 50
+# USB identity of the APM2.5 (its ATmega32U2 USB bridge runs Arduino's Mega 2560 firmware).
+USB_VENDOR_ID = 0x2341
+USB_PRODUCT_ID = 0x0010
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+_RC_RELEASE_EXT = 0xFFFE  # UINT16_MAX - 1: release channels 9-18 to the receiver
+_UINT16_MAX = 0xFFFF
+
+_ON_DEMAND = {
+    M.MAVLINK_MSG_ID_HOME_POSITION,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    standard_modes.MSG_ID_AVAILABLE_MODES,
+    standard_modes.MSG_ID_CURRENT_MODE,
+    standard_modes.MSG_ID_AVAILABLE_MODES_MONITOR,
+}
+SENDABLE = frozenset(streams.STREAMED_SENDERS) | _ON_DEMAND
+
+
+def gcs_param_defs(num_channels: int) -> list[ParamDef]:
+    """Parameters of the GCS library for `num_channels` MAVLink channels."""
+    return streams.stream_param_defs(num_channels) + [
+        param("SYSID_THISMAV", ParamType.INT16, 1, 1, 255, "",
+              "MAVLink system id of this vehicle"),
+        param("SYSID_MYGCS", ParamType.INT16, 255, 1, 255, "",
+              "MAVLink system id of the ground station allowed to send RC override "
+              "and manual control"),
+    ]
+
+
+def _rc_override_channels(msg: Any) -> list[int | None]:
+    """RC_CHANNELS_OVERRIDE fields as the facade wants them.
+
+    Channels 1-8: UINT16_MAX leaves the channel as is, 0 releases it.
+    Channels 9-18: 0 or UINT16_MAX leave it, UINT16_MAX-1 releases it.
+    """
+    out: list[int | None] = []
+    for i in range(1, 19):
+        raw = getattr(msg, f"chan{i}_raw")
+        if i <= 8:
+            out.append(None if raw == _UINT16_MAX else raw)
+        elif raw == 0 or raw == _UINT16_MAX:
+            out.append(None)
+        else:
+            out.append(0 if raw == _RC_RELEASE_EXT else raw)
+    return out
+
+
+class GCS:
+    """MAVLink to ground stations on every port, against the vehicle facade."""
+
+    def __init__(self, vehicle: Any, ports: Sequence[SerialPort]) -> None:
+        self.vehicle = vehicle
+        self.params = vehicle.params
+        sysid = self.params.values["SYSID_THISMAV"]
+        self.channels = [Channel(i, port, sysid) for i, port in enumerate(ports)]
+        self._schedules = [StreamSchedule(i) for i in range(len(self.channels))]
+        self._param_lists = [ParamListSender(i) for i in range(len(self.channels))]
+        self._param_broadcast: dict[str, None] = {}
+        self._last_mode = vehicle.mode_number
+        self._last_home = vehicle.telemetry.home
+        self._monitor_due_us = 0
+        self._statustext_id = 0
+        self.params.add_listener(self._on_param_change)
+        self._handlers = {
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._handle_param_request_list,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._handle_param_request_read,
+            M.MAVLINK_MSG_ID_PARAM_SET: self._handle_param_set,
+            M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self._handle_request_data_stream,
+            M.MAVLINK_MSG_ID_SET_MODE: self._handle_set_mode,
+            M.MAVLINK_MSG_ID_COMMAND_LONG: self._handle_command_long,
+            M.MAVLINK_MSG_ID_COMMAND_INT: self._handle_command_int,
+            M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._handle_rc_override,
+            M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._handle_manual_control,
+            M.MAVLINK_MSG_ID_TIMESYNC: self._handle_timesync,
+        }
+
+    @property
+    def stats(self) -> list[ChannelStats]:
+        """Counters per channel (index = channel number)."""
+        return [ch.stats for ch in self.channels]
+
+    # ---- the scheduler's entry point -------------------------------------------------
+
+    def update(self) -> None:
+        """Handle input, send what is due, flush every channel."""
+        v = self.vehicle
+        now_us = v.time_us()
+        for ch in self.channels:
+            for msg in ch.receive():
+                self._handle(ch, msg, now_us)
+        values = self.params.values
+        sysid = values["SYSID_THISMAV"]
+        if self.channels and self.channels[0].sysid != sysid:
+            for ch in self.channels:
+                ch.sysid = sysid
+        if v.mode_number != self._last_mode:
+            self._last_mode = v.mode_number
+            for ch in self.channels:
+                standard_modes.send_current_mode(ch, v)
+        home = v.telemetry.home
+        if home != self._last_home:
+            self._last_home = home
+            for ch in self.channels:
+                streams.send_home_position(ch, v, now_us)
+        if self._param_broadcast:
+            for name in self._param_broadcast:
+                for ch in self.channels:
+                    params_protocol.send_param_value(ch, self.params, name)
+            self._param_broadcast.clear()
+        monitor_due = now_us >= self._monitor_due_us
+        if monitor_due:
+            self._monitor_due_us = now_us + standard_modes.MONITOR_INTERVAL_US
+        for ch, schedule, plist in zip(self.channels, self._schedules, self._param_lists):
+            for msg_id in schedule.due(now_us, values):
+                self.send_message(ch, msg_id, 0)
+            if monitor_due:
+                standard_modes.send_available_modes_monitor(ch, v)
+            plist.service(ch, self.params, now_us)
+            ch.flush()
+
+    def send_text(self, severity: int, text: str) -> None:
+        """STATUSTEXT on every channel (MAV_SEVERITY_*); long texts go in chunks."""
+        data = text.encode("utf-8", "replace")
+        if len(data) <= STATUSTEXT_LEN:
+            chunks = [data]
+            text_id = 0
+        else:
+            chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+            if len(chunks[-1]) == STATUSTEXT_LEN:
+                chunks.append(b"")  # the terminating NUL lives in a final chunk
+            self._statustext_id = self._statustext_id % 0xFFFF + 1
+            text_id = self._statustext_id
+        for ch in self.channels:
+            for seq, chunk in enumerate(chunks):
+                ch.send(ch.mav.statustext_encode(severity, chunk, text_id, seq))
+
+    # ---- services used by the command handlers ---------------------------------------
+
+    def schedule(self, ch: Channel) -> StreamSchedule:
+        return self._schedules[ch.index]
+
+    def can_send(self, msg_id: int) -> bool:
+        """Whether this vehicle can send message `msg_id` at all."""
+        return msg_id in SENDABLE
+
+    def available(self, msg_id: int, param2: int) -> bool:
+        """Whether `msg_id` can be sent now (home known; a valid mode index)."""
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return self.vehicle.telemetry.home is not None
+        if msg_id == standard_modes.MSG_ID_AVAILABLE_MODES:
+            return 0 <= param2 <= len(self.vehicle.modes)
+        return True
+
+    def send_message(self, ch: Channel, msg_id: int, param2: int) -> bool:
+        """Send one message on `ch`; `param2` selects AVAILABLE_MODES' index."""
+        v = self.vehicle
+        sender = streams.STREAMED_SENDERS.get(msg_id)
+        if sender is not None:
+            sender(ch, v, v.time_us())
+            return True
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return streams.send_home_position(ch, v, v.time_us())
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send_autopilot_version(ch)
+            return True
+        if msg_id == standard_modes.MSG_ID_AVAILABLE_MODES:
+            return standard_modes.send_available_modes(ch, v, param2)
+        if msg_id == standard_modes.MSG_ID_CURRENT_MODE:
+            standard_modes.send_current_mode(ch, v)
+            return True
+        if msg_id == standard_modes.MSG_ID_AVAILABLE_MODES_MONITOR:
+            standard_modes.send_available_modes_monitor(ch, v)
+            return True
+        return False
+
+    def reboot(self) -> None:
+        """Flush (so the ack leaves) and ask the vehicle to reboot."""
+        for ch in self.channels:
+            ch.flush()
+        self.vehicle.request_reboot()
+
+    # ---- input -----------------------------------------------------------------------
+
+    def _on_param_change(self, name: str, value: float | int) -> None:
+        self._param_broadcast[name] = None
+
+    def _for_us(self, msg: Any) -> bool:
+        """Targeted at this vehicle's autopilot (0 counts as "all")."""
+        return (msg.target_system in (0, self.channels[0].sysid)
+                and msg.target_component in (0, COMPONENT_ID))
+
+    def _handle(self, ch: Channel, msg: Any, now_us: int) -> None:
+        msg_id = msg.get_msgId()
+        if (msg.get_srcSystem() == self.params.values["SYSID_MYGCS"]
+                or (msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and msg.type == M.MAV_TYPE_GCS)):
+            self.vehicle.gcs_heartbeat(now_us)
+        handler = self._handlers.get(msg_id)
+        if handler is not None:
+            handler(ch, msg, now_us)
+
+    def _handle_param_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            self._param_lists[ch.index].start()
+
+    def _handle_param_request_read(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            params_protocol.handle_request_read(ch, self.params, msg)
+
+    def _handle_param_set(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if not self._for_us(msg):
+            return
+        name, refusal = params_protocol.handle_set(self.params, msg)
+        if name is None:
+            return
+        if refusal is not None:
+            self.send_text(M.MAV_SEVERITY_WARNING, refusal)
+        else:
+            for schedule in self._schedules:
+                schedule.clear_group_override(name)
+        # Answered on every channel, changed or not (ArduPilot's notify).
+        self._param_broadcast[name] = None
+
+    def _handle_request_data_stream(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if not self._for_us(msg) or msg.start_stop not in (0, 1):
+            return
+        rate_hz = msg.req_message_rate if msg.start_stop == 1 else 0
+        schedule = self._schedules[ch.index]
+        if msg.req_stream_id == M.MAV_DATA_STREAM_ALL:
+            for group in range(len(STREAM_GROUPS)):
+                schedule.set_group_rate(group, rate_hz)
+        elif msg.req_stream_id in schedule.group_of_stream_id:
+            schedule.set_group_rate(schedule.group_of_stream_id[msg.req_stream_id], rate_hz)
+
+    def _handle_set_mode(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if msg.target_system != ch.sysid:
+            return
+        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = commands.change_mode(self, msg.custom_mode, "GCS command")
+        else:
+            result = M.MAV_RESULT_DENIED
+        self._ack(ch, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
+
+    def _handle_command_long(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            self._run_command(ch, msg, commands.from_command_long(msg))
+
+    def _handle_command_int(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            self._run_command(ch, msg, commands.from_command_int(msg))
+
+    def _run_command(self, ch: Channel, msg: Any, cmd: commands.Command) -> None:
+        handler = commands.HANDLERS.get(cmd.command)
+        result = M.MAV_RESULT_UNSUPPORTED if handler is None else handler(self, ch, cmd)
+        self._ack(ch, msg, cmd.command, result)
+        for action in cmd.after_ack:
+            action()
+
+    def _ack(self, ch: Channel, msg: Any, command: int, result: int) -> None:
+        ch.send(ch.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
+                                          msg.get_srcComponent()))
+
+    def _from_my_gcs(self, msg: Any, target_system: int) -> bool:
+        """Pilot input: only from SYSID_MYGCS and aimed at this vehicle (as ArduPilot)."""
+        return (msg.get_srcSystem() == self.params.values["SYSID_MYGCS"]
+                and target_system == self.channels[0].sysid)
+
+    def _handle_rc_override(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if (self._from_my_gcs(msg, msg.target_system)
+                and msg.target_component in (0, COMPONENT_ID)):
+            self.vehicle.rc_override(_rc_override_channels(msg), now_us)
+
+    def _handle_manual_control(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._from_my_gcs(msg, msg.target):
+            self.vehicle.manual_control(msg.x, msg.y, msg.z, msg.r, now_us)
+
+    def _handle_timesync(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if msg.tc1 == 0:
+            ch.send(ch.mav.timesync_encode(now_us * 1000, msg.ts1))
+
+    def _send_autopilot_version(self, ch: Channel) -> None:
+        major, minor, patch = self.vehicle.firmware_version
+        sw_version = ((major << 24) | (minor << 16) | (patch << 8)
+                      | M.FIRMWARE_VERSION_TYPE_OFFICIAL)
+        ch.send(ch.mav.autopilot_version_encode(
+            CAPABILITIES, sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            USB_VENDOR_ID, USB_PRODUCT_ID, 0))

@@ -1,0 +1,90 @@
+"""The MAVLink parameter protocol, as ArduPilot implements it.
+
+PARAM_REQUEST_LIST starts a paced send of the whole table on the asking
+channel (`SRn_PARAMS` bursts per second of up to `BURST` PARAM_VALUEs, like
+ArduPilot's queued parameter send on links without flow control).
+PARAM_REQUEST_READ answers on the asking channel, by name (index -1) or by
+index. PARAM_SET converts and range-checks through the table; a refusal
+answers PARAM_VALUE with the current value plus a STATUSTEXT, unknown names
+are ignored. Every accepted set, and every change of a value made on board,
+goes out as PARAM_VALUE on every channel. Values are C-cast to float.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hytaq_fw.gcs.channel import Channel
+from hytaq_fw.params import ParamError, ParamTable
+
+BURST = 5
+
+
+def param_id_text(raw: str | bytes) -> str:
+    """A param_id field as text (pymavlink gives str, or bytes if not UTF-8)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0]
+
+
+class ParamListSender:
+    """Progress of one channel's paced PARAM_REQUEST_LIST answer."""
+
+    __slots__ = ("rate_param", "cursor", "last_burst_us")
+
+    def __init__(self, channel_index: int) -> None:
+        self.rate_param = f"SR{channel_index}_PARAMS"
+        self.cursor: int | None = None
+        self.last_burst_us = 0
+
+    def start(self) -> None:
+        self.cursor = 0
+
+    def service(self, ch: Channel, table: ParamTable, now_us: int) -> None:
+        """Send the next burst if one is due."""
+        if self.cursor is None:
+            return
+        rate_hz = table.values[self.rate_param] or 1
+        if 0 <= now_us - self.last_burst_us < 1_000_000 // rate_hz:
+            return
+        self.last_burst_us = now_us
+        end = min(self.cursor + BURST, len(table))
+        for index in range(self.cursor, end):
+            send_param_value(ch, table, table.name_at(index))
+        self.cursor = end if end < len(table) else None
+
+
+def send_param_value(ch: Channel, table: ParamTable, name: str) -> None:
+    ptype = table.definition(name).ptype
+    ch.send(ch.mav.param_value_encode(name.encode(), table.as_float(ptype, table.values[name]),
+                                      int(ptype), len(table), table.index_of(name)))
+
+
+def handle_request_read(ch: Channel, table: ParamTable, msg: Any) -> None:
+    """PARAM_REQUEST_READ: by index, or by name when the index is -1."""
+    if msg.param_index >= 0:
+        if msg.param_index >= len(table):
+            return
+        name = table.name_at(msg.param_index)
+    else:
+        name = param_id_text(msg.param_id)
+        if name not in table:
+            return
+    send_param_value(ch, table, name)
+
+
+def handle_set(table: ParamTable, msg: Any) -> tuple[str | None, str | None]:
+    """PARAM_SET: returns ``(name to report, refusal text)``.
+
+    The name is None for unknown parameters (ignored); the refusal text is
+    None when the value was accepted.
+    """
+    name = param_id_text(msg.param_id)
+    if name not in table:
+        return None, None
+    try:
+        table.set(name, float(msg.param_value), source="GCS")
+    except ParamError as err:
+        return name, str(err)
+    return name, None
+
