@@ -1,0 +1,131 @@
+"""Hardware abstraction: the firmware's only view of the world.
+
+The real firmware sees the APM2.5 board through drivers; this one sees plain
+sample objects that a board implementation (the simulator, for instance)
+refreshes before each scheduler tick, and a few output objects it writes.
+Frames: body FRD, world NED. Units: SI unless a name says otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+
+@dataclass(slots=True)
+class ImuSample:
+    """Gyro (rad/s) and accelerometer specific force (m/s^2), body FRD."""
+
+    gyro_x: float = 0.0
+    gyro_y: float = 0.0
+    gyro_z: float = 0.0
+    accel_x: float = 0.0
+    accel_y: float = 0.0
+    accel_z: float = -9.81
+    temperature_c: float = 25.0
+
+
+@dataclass(slots=True)
+class BaroSample:
+    """Static pressure (Pa) and temperature (degC); updated at the loop rate."""
+
+    pressure_pa: float = 101325.0
+    temperature_c: float = 25.0
+
+
+@dataclass(slots=True)
+class GpsSample:
+    """A GPS fix; `fix_time_us` changes only when a new fix arrives (5 Hz)."""
+
+    fix_type: int = 0  # 0 none, 3 3D fix (GPS_FIX_TYPE)
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_msl_m: float = 0.0
+    vn_mps: float = 0.0
+    ve_mps: float = 0.0
+    vd_mps: float = 0.0
+    num_sats: int = 0
+    hdop: float = 99.99
+    fix_time_us: int = 0
+
+
+@dataclass(slots=True)
+class CompassSample:
+    """Magnetic field, body FRD (gauss)."""
+
+    field_x: float = 0.0
+    field_y: float = 0.0
+    field_z: float = 0.0
+
+
+@dataclass(slots=True)
+class WheelEncoderSample:
+    """The cage encoder: cage angle relative to the body, in counts.
+
+    Positive counts roll the vehicle forward. `time_us` is the sample time.
+    """
+
+    count: int = 0
+    time_us: int = 0
+
+
+@dataclass(slots=True)
+class BatterySample:
+    """The power module's readings: pack voltage (V) and current (A)."""
+
+    voltage_v: float = 12.6
+    current_a: float = 0.0
+
+
+@dataclass(slots=True)
+class RcInputSample:
+    """The receiver: PWM per channel (us, 0 = not sent) and signal presence."""
+
+    channels_us: list[int] = field(default_factory=lambda: [0] * 16)
+    signal_ok: bool = True
+    rssi: int = 255
+
+
+@dataclass(slots=True)
+class MotorOutputs:
+    """PWM (us) to motors 1..4, ArduCopter order, written by the firmware."""
+
+    pwm_us: list[int] = field(default_factory=lambda: [1000, 1000, 1000, 1000])
+
+
+class SerialPort(Protocol):
+    """A byte stream (UART). Non-blocking: read what is there, write what fits."""
+
+    def read(self) -> bytes:
+        """All bytes received since the last call (may be empty)."""
+
+    def write(self, data: bytes) -> int:
+        """Queue bytes for sending; returns how many were accepted."""
+
+
+class Clock(Protocol):
+    """Time since boot; the only clock the firmware may use."""
+
+    def micros(self) -> int:
+        """Microseconds since boot."""
+
+
+class Hal(Protocol):
+    """The board: sensors in, actuators out, serial ports, storage, clock."""
+
+    clock: Clock
+    imu: ImuSample
+    baro: BaroSample
+    gps: GpsSample
+    compass: CompassSample
+    wheel_encoder: WheelEncoderSample
+    battery: BatterySample
+    rc: RcInputSample
+    motors: MotorOutputs
+    # MAVLink channels: index n is channel n (SRn_* stream rates).
+    gcs_ports: list[SerialPort]
+    # The on-board radio's UART (XBee), or None when there is no radio.
+    radio_port: SerialPort | None
+    # Where the parameter store (eeprom.parm) and logs/ live.
+    state_dir: Path

@@ -1,0 +1,35 @@
+"""ALT_HOLD: pilot lean angles, barometric altitude hold; the throttle stick sets a climb rate.
+
+On the ground the motors idle until the stick goes above mid (plus the
+deadzone), which takes off.
+"""
+
+from __future__ import annotations
+
+from .base import Mode, ModeNumber
+
+
+class AltHold(Mode):
+    number = ModeNumber.ALT_HOLD
+
+    def enter(self) -> None:
+        c = self.copter
+        c.altitude_ctrl.reset(c.altitude.alt_m)
+
+    def run(self, dt_s: float) -> None:
+        c = self.copter
+        if c.rolling_config and not c.leave_ground_config(dt_s):
+            return
+        if not c.armed:
+            c.motors_off()
+            return
+        climb = c.pilot_climb_rate()
+        if c.landed and climb <= 0.0:
+            c.motors_idle()
+            c.altitude_ctrl.reset(c.altitude.alt_m)
+            return
+        roll, pitch = c.pilot_lean_targets()
+        c.hold_altitude(climb, roll, pitch, c.pilot_yaw_rate(), dt_s)
+
+    def throttle_low_for_arming(self, throttle: float) -> bool:
+        return throttle <= 0.55

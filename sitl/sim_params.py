@@ -1,0 +1,19 @@
+"""The simulator's own parameters (SIM_*), as ArduPilot's SITL declares them.
+
+They live in the firmware's parameter table (so a ground station can set
+them, and fault injection is a parameter), but only the simulator reads them.
+"""
+
+from __future__ import annotations
+
+from hytaq_fw.params import ParamType, param
+
+SIM_PARAMS = [
+    param("SIM_RATE_HZ", ParamType.INT16, 400, 50, 4000, "Hz", "Physics rate (an integer multiple of SCHED_LOOP_RATE; takes effect at start)"),
+    param("SIM_RC_FAIL", ParamType.INT8, 0, 0, 1, "", "Simulated RC receiver failure", ((0, "Receiver OK"), (1, "No signal"))),
+    param("SIM_CRR", ParamType.REAL32, 0.015, 0.0, 0.5, "", "Rolling-resistance coefficient of the ground"),
+    param("SIM_WIND_SPD", ParamType.REAL32, 0.0, 0.0, 40.0, "m/s", "Steady wind speed"),
+    param("SIM_WIND_DIR", ParamType.REAL32, 0.0, 0.0, 360.0, "deg", "Direction the wind blows from"),
+    param("SIM_SPEEDUP", ParamType.REAL32, 1.0, 0.0, 1000.0, "", "Simulated seconds per wall second (0 as fast as possible)"),
+    param("SIM_XBEE_LOSS", ParamType.REAL32, 0.0, 0.0, 100.0, "%", "Radio frames lost at random"),
+]

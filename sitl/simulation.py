@@ -1,0 +1,180 @@
+"""The lockstep simulation: plant, sensors, firmware, radio and ground-station I/O.
+
+One :meth:`Simulation.step` is one firmware main loop: the plant integrates
+SIM_RATE_HZ / SCHED_LOOP_RATE fixed steps with the motor outputs of the
+previous loop, the sensors refresh the HAL, the RC script sets the receiver,
+the radio moves bytes, and the firmware runs its scheduler once. Simulated
+time advances only here; the wall clock is used only to pace
+:meth:`Simulation.run` at ``--speedup``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hytaq_fw.hal import SerialPort
+from hytaq_fw.vehicle import Copter
+from sitl.hal_sitl import SitlHal
+from sitl.plant import Plant, PlantModel
+from sitl.radio import XbeeLink
+from sitl.rcfile import RcScript
+from sitl.sensors import Sensors
+from sitl.sim_params import SIM_PARAMS
+
+#: The receiver with no script: sticks centred, throttle down, mode switch low.
+NEUTRAL_RC_US = [1500, 1500, 1000, 1500, 1000, 1500, 1500, 1500] + [0] * 8
+SIM_LOG_PERIOD_US = 40_000
+
+
+@dataclass
+class SimOptions:
+    """Everything a simulation needs; the CLI fills it from the command line."""
+
+    state_dir: Path = Path(".")
+    defaults_files: list[Path] = field(default_factory=list)
+    instance: int = 0
+    seed: int = 0
+    surface_crr: float | None = None
+    home: tuple[float, float, float, float] = (41.8349, -87.6270, 180.0, 0.0)
+    rc_script: RcScript | None = None
+    log: bool = True
+    speedup: float | None = None
+    model_path: Path | None = None
+
+
+class Simulation:
+    """The whole emulator without its process concerns (arguments, signals, READY)."""
+
+    def __init__(self, options: SimOptions, gcs_ports: list[SerialPort] | None = None,
+                 radio: XbeeLink | None = None):
+        self.options = options
+        self.model = PlantModel.load(options.model_path)
+        self.radio = radio
+        log_dir = Path(options.state_dir) / "logs" if options.log else None
+        self.hal = SitlHal(Path(options.state_dir), list(gcs_ports or []),
+                           radio.vehicle_uart if radio else None, log_dir)
+        self.firmware = self._boot_firmware()
+        v = self.firmware.params.values
+        self.plant = Plant(self.model, crr=v["SIM_CRR"], wind_speed_mps=v["SIM_WIND_SPD"],
+                           wind_from_deg=v["SIM_WIND_DIR"])
+        self.plant.reset_on_ground(math.radians(options.home[3]))
+        self.sensors = Sensors(self.hal, options.seed, options.home, self.model.cage.radius_m)
+        self.loop_rate_hz = self.firmware.loop_rate_hz
+        self.loop_us = 1_000_000 // self.loop_rate_hz
+        self.substeps = max(1, int(v["SIM_RATE_HZ"]) // self.loop_rate_hz)
+        self.physics_dt_s = 1.0 / (self.loop_rate_hz * self.substeps)
+        self._next_sim_log_us = 0
+        self.reboots = 0
+        self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
+        self._apply_rc(0)
+
+    # ------------------------------------------------------------ firmware
+    def _boot_firmware(self) -> Copter:
+        o = self.options
+        overrides = {"SYSID_THISMAV": o.instance + 1}
+        if o.surface_crr is not None:
+            overrides["SIM_CRR"] = o.surface_crr
+        if o.speedup is not None:
+            overrides["SIM_SPEEDUP"] = o.speedup
+        fw = Copter(self.hal, SIM_PARAMS, o.defaults_files, overrides)
+        if o.surface_crr is not None:
+            fw.params.set("SIM_CRR", o.surface_crr, source="--surface")
+        if o.speedup is not None:
+            fw.params.set("SIM_SPEEDUP", o.speedup, source="--speedup")
+        fw.params.add_listener(self._on_param_change)
+        if self.radio is not None:
+            v = fw.params.values
+            self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
+                                  loss_percent=v["SIM_XBEE_LOSS"])
+        return fw
+
+    def _on_param_change(self, name: str, value: float) -> None:
+        v = self.firmware.params.values
+        if name == "SIM_CRR":
+            self.plant.set_surface(value)
+        elif name in ("SIM_WIND_SPD", "SIM_WIND_DIR"):
+            self.plant.set_wind(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"])
+        elif self.radio is not None and name in ("XBEE_API", "XBEE_PROTO", "XBEE_BAUD", "SIM_XBEE_LOSS"):
+            self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
+                                  loss_percent=v["SIM_XBEE_LOSS"])
+
+    def reboot(self) -> None:
+        """Restart the firmware with its stored parameters; the world goes on."""
+        self.firmware.shutdown()
+        self.hal.clock.reboot()
+        self.reboots += 1
+        self.firmware = self._boot_firmware()
+
+    # ---------------------------------------------------------------- loop
+    @property
+    def time_s(self) -> float:
+        """Simulated time since the simulation started (s)."""
+        return self.hal.clock.sim_us * 1e-6
+
+    def _apply_rc(self, now_us: int) -> None:
+        rx = self.hal.rc
+        rx.signal_ok = not self.firmware.params.values["SIM_RC_FAIL"]
+        script = self.options.rc_script
+        if script is None:
+            rx.channels_us[:] = NEUTRAL_RC_US
+            return
+        chans = script.channels_at(now_us * 1e-6)
+        for i, pwm in enumerate(chans):
+            rx.channels_us[i] = pwm if pwm else NEUTRAL_RC_US[i]
+
+    def step(self) -> None:
+        """One main loop of simulated time."""
+        hal = self.hal
+        plant = self.plant
+        pwm = hal.motors.pwm_us
+        dt = self.physics_dt_s
+        for _ in range(self.substeps):
+            plant.step(pwm, dt)
+        clock = hal.clock
+        clock.sim_us += self.loop_us
+        now_us = clock.sim_us
+        fw = self.firmware
+        self.sensors.update(plant.state, clock.micros(), fw.params.values["WENC_CPR"])
+        self._apply_rc(now_us)
+        if self.radio is not None:
+            self.radio.update(now_us * 1e-6)
+        fw.update()
+        if now_us >= self._next_sim_log_us:
+            self._next_sim_log_us = now_us + SIM_LOG_PERIOD_US
+            self._log_sim(plant.state, clock.micros())
+        if fw.reboot_requested:
+            self.reboot()
+
+    def _log_sim(self, s, now_us: int) -> None:
+        """The SIM log message: plant truth, beside the firmware's own estimates."""
+        logger = self.firmware.logger
+        if logger is None:
+            return
+        logger.write("SIM", now_us, math.degrees(s.roll_rad), math.degrees(s.pitch_rad),
+                     math.degrees(s.yaw_rad) % 360.0, s.pn_m, s.pe_m, s.pd_m, s.vn_mps, s.ve_mps, s.vd_mps,
+                     1 if s.on_ground else 0)
+
+    def run(self, duration_s: float | None = None, should_stop=lambda: False) -> None:
+        """Step until ``duration_s`` of simulated time, paced at SIM_SPEEDUP."""
+        end_us = None if duration_s is None else self.hal.clock.sim_us + int(round(duration_s * 1e6))
+        wall0 = time.monotonic()
+        sim0 = self.hal.clock.sim_us
+        speedup = self.firmware.params.values["SIM_SPEEDUP"]
+        while not should_stop():
+            if end_us is not None and self.hal.clock.sim_us >= end_us:
+                break
+            self.step()
+            current = self.firmware.params.values["SIM_SPEEDUP"]
+            if current != speedup:
+                speedup, wall0, sim0 = current, time.monotonic(), self.hal.clock.sim_us
+            if speedup > 0:
+                ahead_s = (self.hal.clock.sim_us - sim0) * 1e-6 / speedup - (time.monotonic() - wall0)
+                if ahead_s > 0:
+                    time.sleep(ahead_s)
+
+    def close(self) -> None:
+        """Flush the log and the parameter store."""
+        self.firmware.shutdown()
