@@ -13,6 +13,7 @@ from pathlib import Path
 
 from hytaq_fw.params import render_param_reference
 from hytaq_fw.vehicle import all_param_defs
+from sitl.sim_params import SIM_PARAMS
 
 DEFAULT_OUTPUT = Path(__file__).resolve().parents[1] / "params" / "README.md"
 
@@ -24,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true",
                         help="do not write; exit 1 if the file differs from the declarations")
     args = parser.parse_args(argv)
-    text = render_param_reference(all_param_defs())
+    text = render_param_reference(all_param_defs(SIM_PARAMS))
     current = args.output.read_text(encoding="utf-8") if args.output.exists() else None
     if args.check:
         if current != text:
