@@ -60,8 +60,7 @@ def _energy_j(model: PlantModel) -> float:
 
 def propeller_power_w(model: PlantModel, thrust_n: float) -> float:
     """Eq. 26 for one propeller producing ``thrust_n`` (N)."""
-    p = model.propulsion
-    return (p.power_a1_w_per_n2 * thrust_n + p.power_a2_w_per_n) * thrust_n + p.power_a3_w
+    return model.propulsion.power_w(thrust_n)
 
 
 # ---------------------------------------------------------------------- flight

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -239,8 +240,6 @@ def test_free_rolling_pitching_turning_conserves_the_energy_of_eq18(model):
     """Without resistance, drag or thrust, K (18) + V (19) is a constant of
     the terrestrial equations: this pins the signs of the psi'^2 and
     theta' psi' coupling terms."""
-    import dataclasses
-
     frictionless = dataclasses.replace(
         model, body=dataclasses.replace(model.body, drag_coefficient=0.0),
         cage=dataclasses.replace(model.cage, turn_friction_coeff=0.0))

@@ -125,3 +125,11 @@ def test_battery_curve(model):
     mean_cell_v = sum(bm.ocv_v(i / 1000.0) for i in range(1001)) / 1001 / bm.cells
     assert 3.6 < mean_cell_v < 3.85
     assert all(bm.ocv_v(a / 100) < bm.ocv_v((a + 1) / 100) for a in range(100))
+
+
+def test_stopped_motors_draw_nothing_while_spinning_down(model):
+    plant = Plant(model)
+    plant.reset_airborne(50.0)
+    for _ in range(10):
+        st = plant.step([1000] * 4, DT)
+    assert st.thrust_n[0] > 0.0 and st.electrical_power_w == 0.0 and st.battery_current_a == 0.0

@@ -33,6 +33,10 @@ class Plant:
     wind_speed_mps, wind_from_deg : steady wind, ``SIM_WIND_SPD`` /
         ``SIM_WIND_DIR`` semantics (the direction it blows from, degrees
         clockwise from north).
+
+    ``state.thrust_n`` is the motors' lagged thrust itself (the lag's state),
+    so a test may set it to start from given thrusts. The resets also
+    refill the battery and zero the clock.
     """
 
     def __init__(self, model: PlantModel, crr: float = 0.015, wind_speed_mps: float = 0.0,
@@ -46,7 +50,6 @@ class Plant:
         self._prop = prop
         self._pwm_min = float(prop.pwm_min_us)
         self._inv_pwm_range = 1.0 / (prop.pwm_max_us - prop.pwm_min_us)
-        self._fmax = prop.max_thrust_n
         self._c_lin = (1.0 - prop.expo) * prop.max_thrust_n
         self._c_sq = prop.expo * prop.max_thrust_n
         self._arm = model.body.arm_length_m
@@ -156,19 +159,31 @@ class Plant:
         lag = self._lag
         pmin, inv_range, c_lin, c_sq = self._pwm_min, self._inv_pwm_range, self._c_lin, self._c_sq
         thrust = st.thrust_n
+        a1, a2, a3 = self._pa1, self._pa2, self._pa3
         p1, p2, p3, p4 = pwm_us
+        # Per motor: commanded thrust, exact first-order lag, and eq. 26 power
+        # while the ESC drives the motor (a stopped motor draws nothing).
+        power = 0.0
         a = (p1 - pmin) * inv_range
         cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
         f1 = thrust[0] + (cmd - thrust[0]) * lag
+        if a > 0.0:
+            power += (a1 * f1 + a2) * f1 + a3
         a = (p2 - pmin) * inv_range
         cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
         f2 = thrust[1] + (cmd - thrust[1]) * lag
+        if a > 0.0:
+            power += (a1 * f2 + a2) * f2 + a3
         a = (p3 - pmin) * inv_range
         cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
         f3 = thrust[2] + (cmd - thrust[2]) * lag
+        if a > 0.0:
+            power += (a1 * f3 + a2) * f3 + a3
         a = (p4 - pmin) * inv_range
         cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
         f4 = thrust[3] + (cmd - thrust[3]) * lag
+        if a > 0.0:
+            power += (a1 * f4 + a2) * f4 + a3
         thrust[0] = f1
         thrust[1] = f2
         thrust[2] = f3
@@ -201,21 +216,11 @@ class Plant:
                     # lift-off while the body swings): the floor holds it.
                     air.pd -= pd_o
 
-        a1, a2, a3 = self._pa1, self._pa2, self._pa3
-        power = 0.0
-        if f1 > 0.0:
-            power += (a1 * f1 + a2) * f1 + a3
-        if f2 > 0.0:
-            power += (a1 * f2 + a2) * f2 + a3
-        if f3 > 0.0:
-            power += (a1 * f3 + a2) * f3 + a3
-        if f4 > 0.0:
-            power += (a1 * f4 + a2) * f4 + a3
         bat = self.battery
         bat.draw(power, dt_s)
         st.battery_voltage_v = bat.voltage_v
         st.battery_current_a = bat.current_a
-        st.electrical_power_w = power
+        st.electrical_power_w = bat.power_w
         st.consumed_mah = bat.consumed_mah
         st.consumed_energy_j = bat.consumed_energy_j
         st.time_s += dt_s

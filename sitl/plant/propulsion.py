@@ -61,9 +61,8 @@ class Propulsion:
         return self.pwm_min_us + a * (self.pwm_max_us - self.pwm_min_us)
 
     def power_w(self, thrust_n: float) -> float:
-        """Electrical power (W) of one spinning propeller, eq. 26; 0 when stopped."""
-        if thrust_n <= 0.0:
-            return 0.0
+        """Electrical power (W) of one propeller driven at ``thrust_n``, eq. 26
+        (the plant draws nothing for a motor commanded to stop)."""
         return (self.power_a1_w_per_n2 * thrust_n + self.power_a2_w_per_n) * thrust_n + self.power_a3_w
 
     def lag_factor(self, dt_s: float) -> float:

@@ -15,8 +15,11 @@ generalised forces (20)-(21), M = m_B + m_C, J = I2B + m_B d^2, c = m_B R d:
     I_psi psi'' + 2 (I1B - I3B) sin th cos th th' psi' = tau_z - mu w N sgn(psi')
 
 with I_psi = I3C + I1B sin^2 th + I3B cos^2 th, N = M g - u_f cos th (eq. 11),
-u_d = 1/2 rho C_d A_T v_a |v_a|, A_T = 2 R w, and tau_z the component of the
-body moments on the vertical. The Coriolis term of the heading equation is
+u_d = 1/2 rho C_d A_T v_a |v_a|, A_T = 2 R w (v_a the air-relative speed
+along the heading), u_th = -M_y the nose-down pitch moment and tau_z =
+M_z cos th + M_x sin th the component of the body moments (FRD) on the
+downward vertical (the paper's u_psi cos th - u_phi sin th in its axes): at
+90 deg only the left/right thrust difference turns the vehicle. The Coriolis term of the heading equation is
 d(I_psi)/dt psi' = 2 (I1B - I3B) sin cos th' psi', which is what conserves the
 energy of (18) together with the psi'^2 term of the pitch equation; MODEL.md
 section 3 prints its sign reversed (I3B - I1B).
