@@ -215,7 +215,7 @@ class Telemetry:
         return self._c.odometry.distance_m
 
     @property
-    def wheel_count(self) -> int:
+    def wheel_encoder_count(self) -> int:
         return self._c.odometry.count
 
     @property

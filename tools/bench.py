@@ -1,0 +1,150 @@
+#!/usr/bin/env python3
+"""Speed of the emulator in simulated seconds per CPU second (SPEC §14).
+
+Three figures, each on a rolling run at 3 m/s (the vehicle's usual work) and
+a hover at 2 m, at the default rates (100 Hz loop, physics 400 Hz):
+
+- plant alone: one integration step's cost and what it allows;
+- firmware + plant, no I/O (no endpoints, radio or log);
+- full stack: MAVLink TCP server with a connected client, the UDP output,
+  the XBee link on a TCP station port with a reader, and DataFlash logging.
+
+    python tools/bench.py [--seconds S] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from sitl.endpoints import open_endpoint  # noqa: E402
+from sitl.plant import Plant, PlantModel  # noqa: E402
+from sitl.radio import XbeeLink, open_station_port  # noqa: E402
+from sitl.rcfile import parse_rc_csv  # noqa: E402
+from sitl.simulation import SimOptions, Simulation  # noqa: E402
+
+ROLLING = b"time_s,ch3,ch4,ch5\n0,1000,1500,1550\n3,1000,2000,\n6,1000,1500,\n8,1500,1500,\n"
+HOVER = b"time_s,ch3,ch4,ch5\n0,1000,1500,1300\n3,1000,2000,\n6,1000,1500,\n7,1700,1500,\n9,1500,1500,\n"
+
+
+def plant_step_us() -> dict[str, float]:
+    """Cost of one plant step (us), flying and rolling."""
+    model = PlantModel.load()
+    prop = model.propulsion
+    out = {}
+    plant = Plant(model)
+    plant.reset_airborne(2.0)
+    hover = [prop.pwm_for_thrust(model.total_mass_kg * model.gravity_mps2 / 4.0)] * 4
+    n = 20000
+    out["aerial"] = timeit.timeit(lambda: plant.step(hover, 0.0025), number=n) / n * 1e6
+    plant = Plant(model)
+    plant.reset_rolling(3.0, 1.5707963)
+    rolling = [prop.pwm_for_thrust(0.03), prop.pwm_for_thrust(0.31), prop.pwm_for_thrust(0.03),
+               prop.pwm_for_thrust(0.31)]
+    out["ground"] = timeit.timeit(lambda: plant.step(rolling, 0.0025), number=n) / n * 1e6
+    return out
+
+
+def _run(sim: Simulation, seconds: float, pump=None) -> float:
+    """Simulated seconds per CPU second over ``seconds`` of simulated time."""
+    warm_end = sim.time_s + 8.0
+    while sim.time_s < warm_end:
+        sim.step()
+    start_cpu = time.process_time()
+    end = sim.time_s + seconds
+    steps = 0
+    while sim.time_s < end:
+        sim.step()
+        steps += 1
+        if pump is not None and steps % 10 == 0:
+            pump()
+    return seconds / (time.process_time() - start_cpu)
+
+
+def firmware_and_plant(csv: bytes, seconds: float) -> float:
+    """Firmware + plant without I/O."""
+    with tempfile.TemporaryDirectory() as tmp:
+        options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
+                             rc_script=parse_rc_csv(csv, "bench"), log=False, speedup=0.0)
+        return _run(Simulation(options), seconds)
+
+
+def full_stack(csv: bytes, seconds: float) -> float:
+    """Firmware + plant + MAVLink (TCP client + UDP out) + XBee + DataFlash log."""
+    with tempfile.TemporaryDirectory() as tmp:
+        udp_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        udp_sink.bind(("127.0.0.1", 0))
+        udp_sink.setblocking(False)
+        tcp = open_endpoint("tcp:127.0.0.1:0")
+        out = open_endpoint(f"udpout:127.0.0.1:{udp_sink.getsockname()[1]}")
+        station = open_station_port("tcp:127.0.0.1:0")
+        options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
+                             rc_script=parse_rc_csv(csv, "bench"), log=True, speedup=0.0)
+        sim = Simulation(options, [tcp, out], XbeeLink(station))
+        host, port = tcp.url.split(":")[1:]
+        client = socket.create_connection((host, int(port)))
+        client.setblocking(False)
+        radio_host, radio_port = station.name.split(":")[1:]
+        radio_client = socket.create_connection((radio_host, int(radio_port)))
+        radio_client.setblocking(False)
+
+        def pump() -> None:
+            for sock in (client, radio_client, udp_sink):
+                try:
+                    while sock.recv(65536):
+                        pass
+                except BlockingIOError:
+                    pass
+
+        try:
+            return _run(sim, seconds, pump)
+        finally:
+            sim.close()
+            for sock in (client, radio_client, udp_sink):
+                sock.close()
+            tcp.close()
+            out.close()
+            station.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per measurement")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    step = plant_step_us()
+    result = {
+        "plant_step_us": step,
+        "plant_only_sim_s_per_cpu_s": {k: 1e6 / (400.0 * v) for k, v in step.items()},
+        "firmware_plant_sim_s_per_cpu_s": {
+            "rolling": firmware_and_plant(ROLLING, args.seconds),
+            "hover": firmware_and_plant(HOVER, args.seconds),
+        },
+        "full_stack_sim_s_per_cpu_s": {
+            "rolling": full_stack(ROLLING, args.seconds),
+            "hover": full_stack(HOVER, args.seconds),
+        },
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print("plant step (us):          aerial %.1f   ground %.1f" % (step["aerial"], step["ground"]))
+    for key, label in (("plant_only_sim_s_per_cpu_s", "plant alone"),
+                       ("firmware_plant_sim_s_per_cpu_s", "firmware + plant"),
+                       ("full_stack_sim_s_per_cpu_s", "full stack")):
+        figures = "   ".join(f"{k} {v:6.1f}" for k, v in result[key].items())
+        print(f"{label + ' (sim s / CPU s):':34s}{figures}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
