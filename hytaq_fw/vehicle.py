@@ -328,7 +328,7 @@ class Copter:
         reason = _mode_reason(reason)
         mode = self._modes.get(int(number))
         if mode is None:
-            text = f"Mode change to {int(number)} refused: no such mode on this vehicle"
+            text = f"No such mode {int(number)}"
             self.send_text(Severity.WARNING, text)
             return False, text
         if mode is self.mode:

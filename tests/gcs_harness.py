@@ -8,6 +8,8 @@ with an independent MAVLink implementation.
 
 from __future__ import annotations
 
+from typing import Any
+
 import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -69,6 +71,7 @@ class FakeVehicle:
     modes: dict[int, str] = field(default_factory=lambda: dict(MODES))
     telemetry: SimpleNamespace = field(default_factory=make_telemetry)
     calls: list[tuple] = field(default_factory=list)
+    gcs: Any = None
 
     def __post_init__(self) -> None:
         self.params = ParamTable(gcs_param_defs(self.num_channels) + VEHICLE_DEFS)
@@ -76,15 +79,23 @@ class FakeVehicle:
     def time_us(self) -> int:
         return self.now_us
 
+    def refuse(self, text: str) -> tuple[bool, str]:
+        """As the real vehicle: a refusal is reported by the vehicle itself."""
+        if self.gcs is not None:
+            self.gcs.send_text(4, text)
+        return False, text
+
     def set_mode(self, number: int, reason: str) -> tuple[bool, str]:
         self.calls.append(("set_mode", number, reason))
+        if number not in self.modes:
+            return self.refuse(f"No such mode {number}")
         self.mode_number = number
         return True, ""
 
     def arm(self, force: bool) -> tuple[bool, str]:
         self.calls.append(("arm", force))
         if self.prearm_failure and not force:
-            return False, f"PreArm: {self.prearm_failure}"
+            return self.refuse(f"PreArm: {self.prearm_failure}")
         self.armed = True
         return True, ""
 
@@ -117,6 +128,7 @@ class Bench:
         self.vehicle = vehicle or FakeVehicle(num_channels=max(2, len(urls)))
         self.endpoints = [open_endpoint(u) for u in urls]
         self.gcs = GCS(self.vehicle, self.endpoints)
+        self.vehicle.gcs = self.gcs
         self.dt_us = dt_us
         self.clients: list[mavutil.mavfile] = []
         self._inboxes: dict[int, list] = {}
@@ -199,6 +211,7 @@ def serve(urls: list[str], duration_s: float) -> None:
     vehicle.telemetry.home = (41.8349, -87.6270, 180.0)
     endpoints = [open_endpoint(u) for u in urls]
     gcs = GCS(vehicle, endpoints)
+    vehicle.gcs = gcs
     print("READY " + " ".join(ep.url for ep in endpoints), flush=True)
     start = time.monotonic()
     while (elapsed := time.monotonic() - start) < duration_s:

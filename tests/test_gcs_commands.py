@@ -64,12 +64,11 @@ def test_do_set_mode_every_vehicle_mode_and_refusals(bench):
         cur = bench.wait(conn, "CURRENT_MODE", max_steps=2)
         assert cur.custom_mode == number and cur.intended_custom_mode == number
         assert bench.wait(conn, "HEARTBEAT", lambda m, n=number: m.custom_mode == n)
-    calls = len(v.called("set_mode"))
     for number in (3, 5, 6, 99):  # AUTO, LOITER, RTL: not on this vehicle
         command(conn, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
         a, texts = ack_texts(bench, conn, M.MAV_CMD_DO_SET_MODE)
         assert a.result == M.MAV_RESULT_FAILED and texts == [f"No such mode {number}"]
-    assert v.mode_number == 0 and len(v.called("set_mode")) == calls
+    assert v.mode_number == 0
     # MAVSDK's action.hold(): base mode 129, custom mode 17 (BRAKE).
     command(conn, M.MAV_CMD_DO_SET_MODE, 129, 17)
     assert ack(bench, conn, M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
@@ -83,7 +82,7 @@ def test_do_set_mode_every_vehicle_mode_and_refusals(bench):
 def test_vehicle_refusing_a_mode_gives_failed_and_its_reason(bench):
     conn = bench.tcp_client()
     v = bench.vehicle
-    v.set_mode = lambda number, reason: (False, "Mode change to LAND failed: armed on ground")
+    v.set_mode = lambda number, reason: v.refuse("Mode change to LAND failed: armed on ground")
     command(conn, M.MAV_CMD_DO_SET_MODE, 1, 9)
     a, texts = ack_texts(bench, conn, M.MAV_CMD_DO_SET_MODE)
     assert a.result == M.MAV_RESULT_FAILED
@@ -169,8 +168,8 @@ def test_available_modes_monitor_seq_changes_only_with_the_set(bench):
     bench.vehicle.mode_number = 40  # a mode change is not a change of the set
     seq = monitors[0].seq
     assert bench.wait(conn, "AVAILABLE_MODES_MONITOR").seq == seq
-    del bench.vehicle.modes[17]
-    assert bench.wait(conn, "AVAILABLE_MODES_MONITOR").seq != seq
+    del bench.vehicle.modes[17]  # announced at once
+    assert bench.wait(conn, "AVAILABLE_MODES_MONITOR", max_steps=1).seq != seq
 
 
 def test_ardupilotmega_client_sees_standard_modes_as_unknown_only(bench):

@@ -46,33 +46,20 @@ def _int(x: float) -> int:
 def _arm_disarm(gcs: GCS, ch: Channel, cmd: Command) -> int:
     p1, p2 = cmd.params[0], cmd.params[1]
     force = _int(p2) == ARM_FORCE_MAGIC
+    # The vehicle reports its own refusals (STATUSTEXT and log).
     if p1 == 1.0:
-        ok, text = gcs.vehicle.arm(force)
-        severity = M.MAV_SEVERITY_CRITICAL
+        ok, _ = gcs.vehicle.arm(force)
     elif p1 == 0.0:
-        ok, text = gcs.vehicle.disarm(force)
-        severity = M.MAV_SEVERITY_WARNING
+        ok, _ = gcs.vehicle.disarm(force)
     else:
         return M.MAV_RESULT_UNSUPPORTED
-    if not ok:
-        if text:
-            gcs.send_text(severity, text)
-        return M.MAV_RESULT_FAILED
-    return M.MAV_RESULT_ACCEPTED
+    return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_FAILED
 
 
 def change_mode(gcs: GCS, number: int, reason: str) -> int:
-    """Ask the vehicle for mode `number`; STATUSTEXT and FAILED if it cannot."""
-    vehicle = gcs.vehicle
-    if number not in vehicle.modes:
-        gcs.send_text(M.MAV_SEVERITY_WARNING, f"No such mode {number}")
-        return M.MAV_RESULT_FAILED
-    ok, text = vehicle.set_mode(number, reason)
-    if not ok:
-        gcs.send_text(M.MAV_SEVERITY_WARNING,
-                      text or f"Mode change to {vehicle.modes[number]} failed")
-        return M.MAV_RESULT_FAILED
-    return M.MAV_RESULT_ACCEPTED
+    """Ask the vehicle for mode `number`; FAILED if it cannot (the vehicle says why)."""
+    ok, _ = gcs.vehicle.set_mode(number, reason)
+    return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_FAILED
 
 
 def _do_set_mode(gcs: GCS, ch: Channel, cmd: Command) -> int:

@@ -83,6 +83,7 @@ class GCS:
         self._last_mode = vehicle.mode_number
         self._last_home = vehicle.telemetry.home
         self._monitor_due_us = 0
+        self._modes_seq = standard_modes.modes_seq(vehicle.modes)
         self._statustext_id = 0
         self.params.add_listener(self._on_param_change)
         self._handlers = {
@@ -131,8 +132,10 @@ class GCS:
                 for ch in self.channels:
                     params_protocol.send_param_value(ch, self.params, name)
             self._param_broadcast.clear()
-        monitor_due = now_us >= self._monitor_due_us
+        modes_seq = standard_modes.modes_seq(v.modes)
+        monitor_due = now_us >= self._monitor_due_us or modes_seq != self._modes_seq
         if monitor_due:
+            self._modes_seq = modes_seq
             self._monitor_due_us = now_us + standard_modes.MONITOR_INTERVAL_US
         for ch, schedule, plist in zip(self.channels, self._schedules, self._param_lists):
             for msg_id in schedule.due(now_us, values):

@@ -168,7 +168,7 @@ def send_wheel_distance(ch: Channel, v: Any, now_us: int) -> None:
     t = v.telemetry
     distances = [0.0] * 16
     distances[0] = t.wheel_distance_m
-    ch.send(ch.mav.wheel_distance_encode(now_us, t.wheel_count, distances))
+    ch.send(ch.mav.wheel_distance_encode(now_us, 1, distances))
 
 
 def send_home_position(ch: Channel, v: Any, now_us: int) -> bool:
