@@ -159,3 +159,33 @@ def test_seed_changes_the_trajectory_and_only_the_seed(tmp_path):
         runs.append([(s.speed_mps, s.theta_deg, s.height_m) for s in run.history])
     assert runs[0] == runs[1]
     assert runs[0] != runs[2]
+
+
+def test_prearm_checks_pass_within_three_seconds_and_refuse_before(tmp_path):
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1000\n")
+    run.advance(0.5)
+    ok, text = run.fw.arm()
+    assert not ok and text.startswith("PreArm: ")
+    assert text in run.texts()
+    run.advance(3.0)
+    assert run.fw.prearm_failures() == []
+    assert run.fw.arm() == (True, "Arming motors")
+
+
+def test_land_is_not_armable_and_rolling_is(tmp_path):
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1400\n")
+    run.advance(3.0)
+    assert run.fw.mode.name == "LAND"
+    assert run.fw.arm() == (False, "PreArm: Mode LAND not armable")
+    run.fw.set_mode(40)
+    assert run.fw.arm()[0]
+
+
+def test_throttle_below_fs_thr_value_in_flight_lands(tmp_path):
+    rows = "0,1500,1500,1000,1500,1300\n" + ARM + "7.0,,,1750,1500,\n10.0,,,1500,1500,\n14.0,,,950,1500,\n"
+    run = fly(tmp_path, rows)
+    run.advance(40.0)
+    texts = run.texts()
+    assert "Radio failsafe" in texts
+    assert [s.mode for s in run.between(14.5, 40.0)][0] == "LAND"
+    assert not run.history[-1].armed and run.history[-1].height_m < 0.05
