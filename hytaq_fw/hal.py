@@ -127,5 +127,7 @@ class Hal(Protocol):
     gcs_ports: list[SerialPort]
     # The on-board radio's UART (XBee), or None when there is no radio.
     radio_port: SerialPort | None
-    # Where the parameter store (eeprom.parm) and logs/ live.
+    # Where the parameter store (eeprom.parm) lives.
     state_dir: Path
+    # Where DataFlash logs go, or None for no log.
+    log_dir: Path | None

@@ -77,7 +77,7 @@ class WheelOdometry:
         self._last_count: int | None = None
         self._last_time_us = 0
         self.speed_mps = 0.0
-        self.raw_speed_mps = 0.0
+        self.cage_rate_radps = 0.0
         self.distance_m = 0.0
         self.accel_mps2 = 0.0
         self.count = 0
@@ -97,8 +97,8 @@ class WheelOdometry:
         rad_per_count = 2.0 * math.pi / v["WENC_CPR"]
         rel_rate = (enc.count - self._last_count) * rad_per_count / dt_s
         # The cage turns over the ground at rel_rate + theta_dot, theta_dot = -q.
-        raw = v["WENC_RADIUS"] * (rel_rate - body_rate_y_radps)
-        self.raw_speed_mps = raw
+        self.cage_rate_radps = rel_rate - body_rate_y_radps
+        raw = v["WENC_RADIUS"] * self.cage_rate_radps
         rc = 1.0 / (2.0 * math.pi * v["WENC_SPD_FLT"])
         alpha = dt_s / (dt_s + rc)
         previous = self.speed_mps

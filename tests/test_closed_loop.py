@@ -168,7 +168,7 @@ def test_prearm_checks_pass_within_three_seconds_and_refuse_before(tmp_path):
     assert not ok and text.startswith("PreArm: ")
     assert text in run.texts()
     run.advance(3.0)
-    assert run.fw.prearm_failures() == []
+    assert run.fw.arming.prearm_failures() == []
     assert run.fw.arm() == (True, "Arming motors")
 
 

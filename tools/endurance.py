@@ -22,6 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from hytaq_fw.battery import BatteryLevel  # noqa: E402
 from sitl import range_model  # noqa: E402
 from sitl.plant import PlantModel  # noqa: E402
 from sitl.rcfile import parse_rc_csv  # noqa: E402
@@ -47,7 +48,7 @@ def run(surface: str, speed_mps: float, limit_s: float = 7200.0) -> dict:
         cpu0 = time.process_time()
         last_pn = last_pe = 0.0
         distance_m = 0.0
-        while sim.time_s < limit_s and not fw.failsafe_battery >= 2:
+        while sim.time_s < limit_s and fw.failsafes.battery < BatteryLevel.CRITICAL:
             sim.step()
             s = sim.plant.state
             distance_m += math.hypot(s.pn_m - last_pn, s.pe_m - last_pe)

@@ -18,10 +18,7 @@ class AltHold(Mode):
 
     def run(self, dt_s: float) -> None:
         c = self.copter
-        if c.rolling_config and not c.leave_ground_config(dt_s):
-            return
-        if not c.armed:
-            c.motors_off()
+        if not self.flight_ready(dt_s):
             return
         climb = c.pilot_climb_rate()
         if c.landed and climb <= 0.0:

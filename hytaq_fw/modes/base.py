@@ -46,6 +46,20 @@ class Mode:
         """One main-loop step."""
         raise NotImplementedError
 
+    def flight_ready(self, dt_s: float) -> bool:
+        """Whether a flight mode may fly this loop.
+
+        Not while the vehicle still rolls (it stops and levels first, this
+        loop included) nor disarmed (the motors are stopped).
+        """
+        c = self.copter
+        if c.rolling_config and not c.leave_ground_config(dt_s):
+            return False
+        if not c.armed:
+            c.motors_off()
+            return False
+        return True
+
     def throttle_low_for_arming(self, throttle: float) -> bool:
         """Whether the throttle stick is low enough to arm in this mode."""
         return throttle <= 0.05

@@ -15,10 +15,7 @@ class Land(Mode):
 
     def run(self, dt_s: float) -> None:
         c = self.copter
-        if c.rolling_config and not c.leave_ground_config(dt_s):
-            return
-        if not c.armed:
-            c.motors_off()
+        if not self.flight_ready(dt_s):
             return
         if c.landed:
             c.disarm(force=True, reason="landed")

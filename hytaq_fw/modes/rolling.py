@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+from ..enums import Severity
 from .base import Mode, ModeNumber
 
 
@@ -19,7 +20,7 @@ class Rolling(Mode):
     def enter(self) -> None:
         c = self.copter
         if not c.landed and not c.rolling_config:
-            c.send_text_info("ROLLING: airborne, landing first")
+            c.send_text(Severity.INFO, "ROLLING: airborne, landing first")
             c.altitude_ctrl.reset(c.altitude.alt_m)
 
     def run(self, dt_s: float) -> None:

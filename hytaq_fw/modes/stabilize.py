@@ -11,10 +11,7 @@ class Stabilize(Mode):
 
     def run(self, dt_s: float) -> None:
         c = self.copter
-        if c.rolling_config and not c.leave_ground_config(dt_s):
-            return
-        if not c.armed:
-            c.motors_off()
+        if not self.flight_ready(dt_s):
             return
         if c.landed and c.rc.throttle <= 0.02:
             c.motors_idle()
