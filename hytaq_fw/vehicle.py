@@ -102,13 +102,16 @@ class Copter:
     board_param_defs: parameters the board adds to the table (SIM_* in simulation).
     defaults_files: ``.parm``/``.param`` files applied over the declared defaults, in order.
     default_overrides: defaults set before the files (``SYSID_THISMAV`` per instance, say).
+    unlogged_params: board parameters kept out of the log (wall-clock pacing, which
+        must not make two runs' logs differ).
     """
 
     firmware_name = FIRMWARE_NAME
     firmware_version = FIRMWARE_VERSION
 
     def __init__(self, hal: Hal, board_param_defs: Iterable[ParamDef] = (),
-                 defaults_files: Iterable[Path] = (), default_overrides: dict | None = None):
+                 defaults_files: Iterable[Path] = (), default_overrides: dict | None = None,
+                 unlogged_params: Iterable[str] = ()):
         self.hal = hal
         self.params = ParamTable(all_param_defs(board_param_defs))
         boot_warnings: list[str] = []
@@ -154,7 +157,7 @@ class Copter:
         self.telemetry = Telemetry(self)
         self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS])
         self._log = None if hal.log_dir is None else VehicleLog(
-            self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}")
+            self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}", frozenset(unlogged_params))
         if self._log is not None:
             self._log.parameters()
         self.params.add_listener(self._on_param_change)

@@ -25,8 +25,9 @@ if TYPE_CHECKING:
 class VehicleLog:
     """The vehicle's log writers; each task method is one row of the task table."""
 
-    def __init__(self, copter: "Copter", log_dir: Path, firmware_string: str):
+    def __init__(self, copter: "Copter", log_dir: Path, firmware_string: str, unlogged: frozenset[str]):
         self._c = copter
+        self._unlogged = unlogged
         self.logger = DataFlashLogger(log_dir, VEHICLE_MESSAGES, firmware_string)
 
     def parameters(self) -> None:
@@ -34,12 +35,14 @@ class VehicleLog:
         params = self._c.params
         write = self.logger.write_parm
         for name in params.names:
-            write(0, name, float(params.values[name]), float(params.default(name)))
+            if name not in self._unlogged:
+                write(0, name, float(params.values[name]), float(params.default(name)))
 
     def param_changed(self, name: str, value: float) -> None:
         """A PARM for a change at run time."""
         c = self._c
-        self.logger.write_parm(c.time_us(), name, float(value), float(c.params.default(name)))
+        if name not in self._unlogged:
+            self.logger.write_parm(c.time_us(), name, float(value), float(c.params.default(name)))
 
     def text(self, time_us: int, text: str) -> None:
         """A MSG."""

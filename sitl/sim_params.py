@@ -17,3 +17,7 @@ SIM_PARAMS = [
     param("SIM_SPEEDUP", ParamType.REAL32, 1.0, 0.0, 1000.0, "", "Simulated seconds per wall second (0 as fast as possible)"),
     param("SIM_XBEE_LOSS", ParamType.REAL32, 0.0, 0.0, 100.0, "%", "Radio frames lost at random"),
 ]
+
+#: Parameters about the wall clock only: kept out of the log, so that a run
+#: logs the same bytes at any speedup.
+WALL_CLOCK_PARAMS = ("SIM_SPEEDUP",)

@@ -22,7 +22,7 @@ from sitl.plant import Plant, PlantModel
 from sitl.radio import XbeeLink
 from sitl.rcfile import RcScript
 from sitl.sensors import Sensors
-from sitl.sim_params import SIM_PARAMS
+from sitl.sim_params import SIM_PARAMS, WALL_CLOCK_PARAMS
 
 #: The receiver with no script: sticks centred, throttle down, mode switch low.
 NEUTRAL_RC_US = [1500, 1500, 1000, 1500, 1000, 1500, 1500, 1500] + [0] * 8
@@ -79,7 +79,7 @@ class Simulation:
             overrides["SIM_CRR"] = o.surface_crr
         if o.speedup is not None:
             overrides["SIM_SPEEDUP"] = o.speedup
-        fw = Copter(self.hal, SIM_PARAMS, o.defaults_files, overrides)
+        fw = Copter(self.hal, SIM_PARAMS, o.defaults_files, overrides, unlogged_params=WALL_CLOCK_PARAMS)
         if o.surface_crr is not None:
             fw.params.set("SIM_CRR", o.surface_crr, source="--surface")
         if o.speedup is not None:

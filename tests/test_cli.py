@@ -1,0 +1,189 @@
+"""The `hytaq-sitl` command-line contract (SPEC section 3), from the outside."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink import DFReader, mavutil
+
+from sitl.vehicle_handle import SitlProcess, Vehicle
+
+ROOT = Path(__file__).resolve().parents[1]
+HYTAQ_SITL = shutil.which("hytaq-sitl", path=str(Path(sys.executable).parent)) or "hytaq-sitl"
+QUIET = ["--no-out", "--xbee", "none", "--tcp", "127.0.0.1:0"]
+# An instance number far from anything else that may run on this machine (ports 5760 + 10 N).
+INSTANCE = 47
+
+
+def run(*args: str, state: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([HYTAQ_SITL, *args, "--state-dir", str(state)], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def last_time_us(log_path: Path) -> int:
+    log = DFReader.DFReader_binary(str(log_path))
+    last = 0
+    for m in iter(log.recv_msg, None):
+        assert m.get_type() != "BAD_DATA"
+        last = max(last, getattr(m, "TimeUS", 0))
+    return last
+
+
+def test_ready_line_names_every_endpoint_with_real_ports(tmp_path):
+    proc = SitlProcess(["--speedup", "10", "--tcp", "127.0.0.1:0", "--out", "udpin:127.0.0.1:0",
+                        "--out", "udpout:127.0.0.1:14999", "--no-out", "--xbee", "tcp:127.0.0.1:0"], tmp_path)
+    try:
+        line = proc.ready_line
+        m = re.fullmatch(r"READY tcp=127\.0\.0\.1:(\d+) out=udpin:127\.0\.0\.1:(\d+) "
+                         r"out=udpout:127\.0\.0\.1:14999 xbee=tcp:127\.0\.0\.1:(\d+)", line)
+        assert m, line
+        tcp_port, udp_port, xbee_port = (int(g) for g in m.groups())
+        assert 0 not in (tcp_port, udp_port, xbee_port)
+        # each one is open: MAVLink on TCP and UDP, radio bytes on the XBee port
+        v = Vehicle(proc.tcp_url, process=proc, speedup=1)
+        v.close()
+        udp = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_port}", source_system=255)
+        try:
+            udp.mav.heartbeat_send(6, 8, 0, 0, 0)  # the vehicle answers the last peer heard
+            assert udp.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
+        finally:
+            udp.close()
+        with socket.create_connection(("127.0.0.1", xbee_port), timeout=5) as radio:
+            assert b"\x7e" in radio.recv(4096)  # an API frame's start delimiter
+    finally:
+        assert proc.stop() == 0
+    assert proc.stdout_lines == []  # READY is the only line on stdout
+
+
+def test_pty_radio_link(tmp_path):
+    link = tmp_path / "radio"
+    proc = SitlProcess(["--speedup", "1", "--no-out", "--tcp", "127.0.0.1:0", "--xbee", f"pty:{link}"], tmp_path)
+    try:
+        assert proc.ready["xbee"] == [str(link)]
+        assert re.fullmatch(r"/dev/pts/\d+", os.path.realpath(link))
+    finally:
+        assert proc.stop() == 0
+    assert not link.exists()  # removed on exit
+
+
+def test_ready_within_2_s_with_the_default_endpoints(tmp_path, record_property):
+    """Default set-up (pty radio, UDP output, TCP server), only the instance moved off the usual ports."""
+    proc = SitlProcess(["-I", str(INSTANCE + 1)], tmp_path)
+    try:
+        assert re.fullmatch(r"/dev/pts/\d+", proc.ready["xbee"][0])
+        record_property("ready_latency_s", round(proc.ready_latency_s, 3))
+        assert proc.ready_latency_s < 2.0  # SPEC section 14, from process start
+    finally:
+        assert proc.stop() == 0
+
+
+def test_instance_offsets_ports_and_sysid(tmp_path):
+    proc = SitlProcess(["--speedup", "10", "-I", str(INSTANCE), "--xbee", "none"], tmp_path)
+    try:
+        assert proc.ready["tcp"] == [f"127.0.0.1:{5760 + 10 * INSTANCE}"]
+        assert proc.ready["out"] == [f"udpout:127.0.0.1:{14550 + 10 * INSTANCE}"]
+        v = Vehicle(proc.tcp_url, process=proc, speedup=1)
+        try:
+            assert v.target_system == INSTANCE + 1
+            assert v.get_parameter("SYSID_THISMAV") == INSTANCE + 1
+        finally:
+            v.close()
+    finally:
+        assert proc.stop() == 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_cleanly_flushing_log_and_parameters(tmp_path, sig):
+    proc = SitlProcess(["--speedup", "20", *QUIET], tmp_path)
+    v = Vehicle(proc.tcp_url, process=proc, speedup=20)
+    try:
+        v.set_parameter("GRND_SPD_MAX", 4.5)
+        v.delay_sim_time(1.5)
+        seen_us = int(v.sim_time_s() * 1e6)
+    finally:
+        v.close()
+    assert proc.stop(sig) == 0, proc.stderr_tail()
+    assert last_time_us(proc.log_path) >= seen_us  # the log reaches the moment of the signal
+    assert re.search(r"^GRND_SPD_MAX[ ,=]+4\.5\s*$", (tmp_path / "eeprom.parm").read_text(), flags=re.M)
+
+
+def test_duration_exits_0_after_that_simulated_time(tmp_path):
+    done = run("--speedup", "0", "--duration", "3", *QUIET, state=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert re.fullmatch(r"READY tcp=127\.0\.0\.1:\d+ xbee=none\n", done.stdout)
+    assert 2.9e6 <= last_time_us(tmp_path / "logs" / "00000001.BIN") <= 3.0e6
+
+
+def test_python_dash_m_sitl(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "sitl", "--speedup", "0", "--duration", "0.5", *QUIET,
+                           "--no-log", "--state-dir", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("READY tcp=127.0.0.1:")
+    assert not (tmp_path / "logs").exists()
+
+
+def test_wipe_erases_stored_parameters(hytaq_sitl, tmp_path):
+    state = tmp_path / "state"
+    v = hytaq_sitl(state_dir=state)
+    v.set_parameter("GRND_SPD_MAX", 4.5)
+    assert v.stop() == 0
+    v = hytaq_sitl(state_dir=state)
+    assert v.get_parameter("GRND_SPD_MAX") == 4.5  # kept across a restart
+    assert v.stop() == 0
+    v = hytaq_sitl(state_dir=state, extra_args=["--wipe"])
+    assert v.get_parameter("GRND_SPD_MAX") == 6.0  # params/hytaq.parm
+    assert v.stop() == 0
+
+
+BAD_RC_FILES = {
+    "non-monotonic time": ("time_s,ch3\n0.0,1000\n# a comment counts as a line\n2.0,1100\n1.5,1200\n", 5),
+    "PWM out of range": ("time_s,ch3,ch5\n0.0,1000,1000\n1.0,,2300\n", 3),
+    "missing header": ("0.0,1000,1500\n", 1),
+    "non-numeric cell": ("\n# throttle only\ntime_s,ch3\n0.0,low\n", 4),
+}
+
+
+@pytest.mark.parametrize("text, line", BAD_RC_FILES.values(), ids=BAD_RC_FILES.keys())
+def test_bad_rc_file_exits_2_naming_file_and_line(tmp_path, text, line):
+    rc = tmp_path / "bad.csv"
+    rc.write_text(text)
+    eeprom = tmp_path / "eeprom.parm"
+    eeprom.write_text("GRND_SPD_MAX 4.5\n")
+    done = run("--rc-file", str(rc), "--wipe", *QUIET, state=tmp_path)
+    assert done.returncode == 2
+    assert done.stdout == ""
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and f"{rc}:{line}:" in lines[0], done.stderr
+    assert eeprom.read_text() == "GRND_SPD_MAX 4.5\n"  # --wipe did nothing: the store is untouched
+    assert not (tmp_path / "logs").exists()
+
+
+def test_bad_defaults_file_exits_2_naming_file_and_line(tmp_path):
+    defaults = tmp_path / "bad.parm"
+    defaults.write_text("# vehicle\nGRND_SPD_MAX 5\nGRND_PITCH ninety\n")
+    done = run("--defaults", str(defaults), *QUIET, state=tmp_path / "s")
+    assert done.returncode == 2
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and f"{defaults}:3" in lines[0], done.stderr
+    assert not (tmp_path / "s" / "eeprom.parm").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["--speedup", "-1"], ["--surface", "ice"], ["--tcp", "nohost"], ["--xbee", "serial"],
+    ["--home", "91,0,0,0"], ["--bogus"], ["--out", "udpout:127.0.0.1:0"],
+], ids=lambda a: " ".join(a))
+def test_bad_arguments_exit_2_with_one_line(tmp_path, args):
+    done = run(*QUIET, *args, state=tmp_path)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hytaq-sitl: error:"), done.stderr
+    assert not (tmp_path / "eeprom.parm").exists()
