@@ -14,7 +14,7 @@ import enum
 from .hal import BatterySample
 from .params import ParamType, param
 
-_ACTIONS = ((0, "None"), (1, "Land (rolling: stop)"), (2, "Brake"), (5, "Terminate"))
+_ACTIONS = ((0, "None"), (1, "Land (rolling: stop, then disarm)"), (2, "Brake"), (5, "Terminate"))
 
 PARAMS = [
     param("BATT_MONITOR", ParamType.INT8, 4, 0, 4, "", "Battery monitor type", ((0, "Disabled"), (4, "Analog voltage and current"))),

@@ -17,6 +17,10 @@ from .params import ParamType, param
 if TYPE_CHECKING:
     from .vehicle import Copter
 
+#: Standing still: slower than this (m/s) for this long (s).
+_STOPPED_MPS = 0.1
+_STOPPED_HOLD_S = 2.0
+
 _FS_ACTIONS = ((0, "Disabled"), (1, "Enabled: land, or stop when rolling"), (2, "Enabled: brake"))
 
 PARAMS = [
@@ -38,6 +42,9 @@ class Failsafes:
         self.battery = BatteryLevel.OK
         self._last_gcs_heartbeat_us: int | None = None
         self._rc_lost_since_us: int | None = None
+        # A battery failsafe that stopped a rolling vehicle disarms it once it stands still.
+        self._disarm_when_stopped = False
+        self._stopped_s = 0.0
 
     @property
     def active(self) -> bool:
@@ -80,6 +87,20 @@ class Failsafes:
         elif not gcs_failed and self.gcs:
             self.gcs = False
             c.send_text(Severity.INFO, "GCS failsafe cleared")
+        self._disarm_once_stopped()
+
+    def _disarm_once_stopped(self) -> None:
+        """After a battery failsafe stopped the rolling vehicle: disarm at rest, as LAND does on touchdown."""
+        c = self._copter
+        if not self._disarm_when_stopped:
+            return
+        if not c.armed or c.mode.number != ModeNumber.BRAKE:
+            self._disarm_when_stopped = False
+            return
+        self._stopped_s = self._stopped_s + 0.1 if abs(c.odometry.speed_mps) < _STOPPED_MPS else 0.0
+        if self._stopped_s >= _STOPPED_HOLD_S:
+            self._disarm_when_stopped = False
+            c.disarm(force=True, reason="battery failsafe, stopped")
 
     def battery_update(self) -> None:
         """The battery monitor and its failsafe (a 10 Hz task)."""
@@ -106,6 +127,9 @@ class Failsafes:
             c.disarm(force=True, reason="failsafe terminate")
         elif action == FailsafeAction.BRAKE or c.rolling_config or c.mode.domain == "ground":
             c.set_mode(ModeNumber.BRAKE, reason)
+            if action == FailsafeAction.LAND and reason == ModeReason.BATTERY_FAILSAFE:
+                self._disarm_when_stopped = True
+                self._stopped_s = 0.0
         elif c.landed:
             c.disarm(force=True, reason="failsafe on the ground")
         else:

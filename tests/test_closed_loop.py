@@ -189,3 +189,15 @@ def test_throttle_below_fs_thr_value_in_flight_lands(tmp_path):
     assert "Radio failsafe" in texts
     assert [s.mode for s in run.between(14.5, 40.0)][0] == "LAND"
     assert not run.history[-1].armed and run.history[-1].height_m < 0.05
+
+
+def test_critical_battery_while_rolling_stops_then_disarms(tmp_path):
+    params = {"BATT_CRT_MAH": 1343, "BATT_FS_CRT_ACT": 1}
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1550\n" + ARM + "8.0,,,1500,1500,\n", params=params)
+    run.advance(60.0)
+    texts = run.texts()
+    assert any(t.startswith("Battery failsafe: critical") for t in texts)
+    assert "Mode BRAKE" in texts
+    assert "Disarming motors (battery failsafe, stopped)" in texts
+    assert max(s.speed_mps for s in run.history) > 1.5, "stopped before it rolled"
+    assert not run.history[-1].armed and abs(run.history[-1].speed_mps) < 0.05
