@@ -16,6 +16,7 @@ NUM_CHANNELS = 16
 STICK_DEADZONE_US = 20
 #: ArduPilot's mode-switch PWM bands: upper limits of positions 1..5.
 FLTMODE_BANDS_US = (1230, 1360, 1490, 1620, 1749)
+_NO_SIGNAL = [0] * NUM_CHANNELS
 
 _MODE_VALUES = ((0, "Stabilize"), (2, "AltHold"), (9, "Land"), (17, "Brake"), (40, "Rolling"))
 
@@ -69,26 +70,33 @@ class RcInput:
             self.last_receiver_us = now_us
         else:
             self.receiver_ok = False
-        v = self._values
-        timeout_s = v["RC_OVERRIDE_TIME"]
-        timeout_us = int(timeout_s * 1e6)
-        any_override = False
         chans = self.channels_us
-        for i in range(NUM_CHANNELS):
-            ov = self._override_us[i]
-            if ov and (timeout_s < 0 or now_us - self._override_time_us[i] <= timeout_us):
-                chans[i] = ov
-                any_override = True
-            else:
-                if ov:
-                    self._override_us[i] = 0
-                chans[i] = rx.channels_us[i] if rx.signal_ok else 0
-        self.override_active = any_override
+        chans[:] = rx.channels_us if rx.signal_ok else _NO_SIGNAL
+        if any(self._override_us):
+            self.override_active = self._apply_overrides(now_us)
+        else:
+            self.override_active = False
         self.roll = self._stick(0)
         self.pitch = self._stick(1)
         self.yaw = self._stick(3)
         self.throttle_us = chans[2]
         self.throttle = self._throttle()
+
+    def _apply_overrides(self, now_us: int) -> bool:
+        """Overrides over the receiver; expired ones are released. True if any is active."""
+        timeout_s = self._values["RC_OVERRIDE_TIME"]
+        timeout_us = int(timeout_s * 1e6)
+        active = False
+        chans = self.channels_us
+        for i, ov in enumerate(self._override_us):
+            if not ov:
+                continue
+            if timeout_s < 0 or now_us - self._override_time_us[i] <= timeout_us:
+                chans[i] = ov
+                active = True
+            else:
+                self._override_us[i] = 0
+        return active
 
     @property
     def has_valid_input(self) -> bool:
