@@ -227,4 +227,6 @@ class Telemetry:
     def pid_pitch(self) -> tuple[float, float, float, float, float, float]:
         c = self._c
         t = c.rolling_ctrl.pitch_pid.terms
-        return t.target, t.actual, c.rolling_ctrl.hold_moment_nm(t.actual), t.p, t.i, t.d
+        # Pitch in degrees (the paper's theta), moments in N·m.
+        return (math.degrees(t.target), math.degrees(t.actual), c.rolling_ctrl.hold_moment_nm(t.actual),
+                t.p, t.i, t.d)

@@ -163,14 +163,18 @@ class Copter:
         self.params.add_listener(self._on_param_change)
         self.scheduler = Scheduler(self._task_table(), self.loop_rate_hz,
                                    measure_host_time=v["SCHED_DEBUG"] > 0)
-        self.send_text(Severity.INFO, f"{FIRMWARE_NAME} {self.version_string}")
-        self.send_text(Severity.INFO, f"Frame: {FRAME_NAME}")
+        self.send_banner()
         for warning in boot_warnings:
             self.send_text(Severity.WARNING, warning)
         if self.logger is not None and self.logger.stopped_reason:
             self.send_text(Severity.ERROR, f"Logging stopped: {self.logger.stopped_reason}")
         if self._log is not None:
             self._log.mode(ModeReason.INITIALISED)
+
+    def send_banner(self) -> None:
+        """The firmware version and frame, as STATUSTEXT (at boot and on a parameter download)."""
+        self.send_text(Severity.INFO, f"{FIRMWARE_NAME} {self.version_string}")
+        self.send_text(Severity.INFO, f"Frame: {FRAME_NAME}")
 
     @property
     def version_string(self) -> str:

@@ -104,6 +104,9 @@ class FakeVehicle:
         self.armed = False
         return True, ""
 
+    def send_banner(self) -> None:
+        self.calls.append(("send_banner",))
+
     def request_reboot(self) -> None:
         self.calls.append(("reboot",))
 

@@ -227,6 +227,9 @@ class GCS:
 
     def _handle_param_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):
+            # As ArduPilot: a parameter download is when a ground station has
+            # just connected, so it gets the version and frame banner again.
+            self.vehicle.send_banner()
             self._param_lists[ch.index].start()
 
     def _handle_param_request_read(self, ch: Channel, msg: Any, now_us: int) -> None:
