@@ -67,6 +67,7 @@ class Mixer:
         self.motor_thrust_n = [0.0, 0.0, 0.0, 0.0]
         self.pwm_us = [1000, 1000, 1000, 1000]
         self.limited = False
+        self.pairs_limited = False
 
     def max_total_thrust_n(self) -> float:
         """All four motors at full throttle (N)."""
@@ -97,15 +98,16 @@ class Mixer:
         roll and yaw moments but not the pair's thrust. Priority as
         ArduPilot's mixer: the pitch moment first, then the total thrust,
         then the splits, each cut to what the motors can give; ``limited``
-        says whether anything was cut.
+        says whether anything was cut, ``pairs_limited`` whether the thrust
+        or pitch moment was.
         """
         v = self._values
         fmax = v["MOT_THST_MAX"]
         idle = self.curve.thrust_for_throttle(v["MOT_SPIN_ARM"])
         lo, hi = 2.0 * idle, 2.0 * fmax
-        self.limited = False
-        if front_n < lo or rear_n < lo or front_n > hi or rear_n > hi:
-            self.limited = True
+        self.pairs_limited = front_n < lo or rear_n < lo or front_n > hi or rear_n > hi
+        self.limited = self.pairs_limited
+        if self.pairs_limited:
             diff = front_n - rear_n
             if abs(diff) > hi - lo:
                 diff = math.copysign(hi - lo, diff)

@@ -35,6 +35,10 @@ _LIFT_MARGIN = 0.6
 _BRAKE_GAIN = 1.0
 #: Overspeed tolerated before the pitch planner brakes, as a fraction of the target.
 _BRAKE_DEADBAND = 0.1
+#: How far the speed target may lead the speed while accelerating (m/s).
+_SPEED_LEAD_MPS = 0.5
+#: An acceleration towards the target at least this large counts as closing (m/s^2).
+_CLOSING_ACCEL_MPS2 = 0.1
 #: Below this target speed the feed-forward fades out (m/s).
 _FF_FADE_SPEED_MPS = 0.5
 
@@ -95,6 +99,7 @@ class RollingController:
         self.out = RollingOutput()
         self._speed_target = 0.0
         self._theta_target = 0.0
+        self._thrust_raised = False
 
     def reset(self, speed_mps: float, theta_rad: float) -> None:
         """Start from the present state (no jump in the targets)."""
@@ -143,14 +148,22 @@ class RollingController:
         return lo
 
     def update(self, target_speed_mps: float, target_turn_radps: float, pitch_ceiling_rad: float,
-               speed_mps: float, theta_rad: float, theta_rate_radps: float, turn_rate_radps: float,
-               dt_s: float) -> RollingOutput:
-        """One control step; writes the motors through the mixer."""
+               speed_mps: float, accel_mps2: float, theta_rad: float, theta_rate_radps: float,
+               turn_rate_radps: float, dt_s: float) -> RollingOutput:
+        """One control step; writes the motors through the mixer.
+
+        ``accel_mps2`` is the measured rolling acceleration: while the
+        vehicle already closes on the target speed, the integrator waits.
+        """
         v = self._values
         # Speed target slewed like ArduRover's acceleration limit.
         step = v["GRND_ACCEL_MAX"] * dt_s
         delta = target_speed_mps - self._speed_target
         self._speed_target += step if delta > step else -step if delta < -step else delta
+        if delta > 0.0 and self._speed_target > speed_mps + _SPEED_LEAD_MPS:
+            # Accelerating slower than the slew (the pitch is still rising):
+            # keep the target within reach instead of winding up.
+            self._speed_target = max(speed_mps + _SPEED_LEAD_MPS, 0.0)
         speed_target = self._speed_target
         # Pitch target: slewed towards what the target speed can hold (so that
         # slowing down lowers the pitch), never above what the present speed
@@ -177,8 +190,13 @@ class RollingController:
         else:
             feed_forward = v["GRND_SPD_FF"] * self.steady_thrust_n(speed_target, theta_target) \
                 * min(1.0, speed_target / _FF_FADE_SPEED_MPS)
-        thrust = self.speed_pid.update(speed_target, speed_mps, dt_s, ff_input=0.0,
-                                       limit=self._mixer.limited) + feed_forward
+        # The integrator waits while the thrust is held up by the f2 >= 0 rule,
+        # and while the speed already closes on its target (no windup during
+        # an acceleration that the pitch, not the thrust, is limiting).
+        error = speed_target - speed_mps
+        closing = (error > 0.0 and accel_mps2 > _CLOSING_ACCEL_MPS2) or (error < 0.0 and accel_mps2 < -_CLOSING_ACCEL_MPS2)
+        limited = self._mixer.pairs_limited or self._thrust_raised or closing
+        thrust = self.speed_pid.update(speed_target, speed_mps, dt_s, ff_input=0.0, limit=limited) + feed_forward
         if thrust < 0.0:
             thrust = 0.0
         moment = self.pitch_pid.update(theta_target, theta_rad, dt_s, ff_input=0.0,
@@ -189,6 +207,7 @@ class RollingController:
         moment = max(-moment_max, min(moment_max, moment))
         thrust = min(thrust, thrust_max)
         f1, f2 = pair_thrusts_for_rolling(thrust, moment, arm)
+        self._thrust_raised = f1 < 0.0 or f2 < 0.0
         if f2 < 0.0:
             # Keep the pitch moment, raise the thrust: f2 = 0.
             thrust = moment / arm

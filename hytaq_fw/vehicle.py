@@ -346,7 +346,8 @@ class Copter:
     def roll_on_ground(self, speed_mps: float, turn_radps: float, pitch_ceiling_rad: float, dt_s: float) -> None:
         """Rolling control towards a speed, a turn rate and (at most) a pitch."""
         ahrs = self.ahrs
-        out = self.rolling_ctrl.update(speed_mps, turn_radps, pitch_ceiling_rad, self.odometry.speed_mps,
+        odo = self.odometry
+        out = self.rolling_ctrl.update(speed_mps, turn_radps, pitch_ceiling_rad, odo.speed_mps, odo.accel_mps2,
                                        ahrs.theta_rad, ahrs.theta_rate_radps, ahrs.yaw_rate_world_radps, dt_s)
         self.thrust_cmd_n = out.thrust_n
         self.hal.motors.pwm_us[:] = self.mixer.pwm_us
