@@ -14,11 +14,7 @@ catches a stalled vehicle.
 from __future__ import annotations
 
 import math
-import os
-import selectors
-import signal
 import socket
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -27,6 +23,8 @@ from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.vehicle_handle import SitlProcess
 
 M = mavlink
 HYTAQ_SITL = Path(sys.executable).with_name("hytaq-sitl")
@@ -57,72 +55,19 @@ def port_in_use(port: int, kind: int) -> bool:
     return False
 
 
-class Sitl:
-    """One `hytaq-sitl` process. `args` come after the defaults and can override them."""
+class Sitl(SitlProcess):
+    """One `hytaq-sitl` process with the end-to-end tests' defaults; `args` come after them."""
 
     def __init__(self, state_dir: Path, *args: str, speedup: float = 0.0, tcp: str | None = "127.0.0.1:0",
                  no_out: bool = True, log: bool = False, ready_timeout_s: float = 20.0) -> None:
-        self.state_dir = Path(state_dir)
-        self.state_dir.mkdir(parents=True, exist_ok=True)
-        argv = [str(HYTAQ_SITL), "--speedup", f"{speedup:g}", "--xbee", "none",
-                "--state-dir", str(self.state_dir)]
+        argv = ["--speedup", f"{speedup:g}", "--xbee", "none"]
         if tcp is not None:
             argv += ["--tcp", tcp]
         if no_out:
             argv.append("--no-out")
         if not log:
             argv.append("--no-log")
-        self.argv = argv + list(args)
-        self.stderr_path = self.state_dir / "sitl.stderr"
-        with open(self.stderr_path, "ab") as err:
-            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                         stderr=err, cwd=self.state_dir)
-        self.ready: dict[str, list[str]] = {}
-        try:
-            self._await_ready(ready_timeout_s)
-        except BaseException:
-            self.proc.kill()
-            self.proc.wait()
-            raise
-
-    def _await_ready(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        buf = b""
-        with selectors.DefaultSelector() as sel:
-            sel.register(self.proc.stdout, selectors.EVENT_READ)
-            while b"\n" not in buf:
-                left = deadline - time.monotonic()
-                assert left > 0, f"no READY line within {timeout_s} s\n{self.stderr_text()}"
-                if not sel.select(left):
-                    continue
-                chunk = os.read(self.proc.stdout.fileno(), 4096)
-                assert chunk, f"hytaq-sitl exited ({self.proc.wait()}) before READY\n{self.stderr_text()}"
-                buf += chunk
-        words = buf.partition(b"\n")[0].decode().split(" ")
-        assert words[0] == "READY", words
-        for word in words[1:]:
-            key, _, value = word.partition("=")
-            self.ready.setdefault(key, []).append(value)
-
-    @property
-    def tcp_url(self) -> str:
-        return "tcp:" + self.ready["tcp"][0]
-
-    def stderr_text(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
-
-    def stop(self, timeout_s: float = 20.0) -> int:
-        """SIGTERM and wait; the exit code."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT if os.name == "nt" else signal.SIGTERM)
-        try:
-            code = self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            raise AssertionError(f"hytaq-sitl did not stop on SIGTERM\n{self.stderr_text()}") from None
-        self.proc.stdout.close()
-        return code
+        super().__init__([*argv, *args], state_dir, ready_timeout_s=ready_timeout_s, command=[str(HYTAQ_SITL)])
 
     def __enter__(self) -> Sitl:
         return self
