@@ -5,6 +5,7 @@ format and decoded with digi-xbee's packet classes, not with the emulator's.
 """
 
 import os
+import select
 import socket
 import termios
 from pathlib import Path
@@ -376,6 +377,17 @@ def test_record_error_is_value_error():
     assert issubclass(RecordError, ValueError)
 
 
+def _read_until_quiet(fd: int, quiet_s: float = 0.2) -> bytes:
+    """Everything the pty delivers (the kernel hands it over asynchronously, in chunks)."""
+    data = b""
+    while select.select([fd], [], [], quiet_s)[0]:
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
 def test_pty_is_raw_for_a_plain_client():
     port = open_station_port("pty")
     try:
@@ -395,7 +407,7 @@ def test_pty_is_raw_for_a_plain_client():
                     t += 0.01
                     link.update(t)
                 link.update(t + 0.5)
-                data = os.read(fd, 65536)
+                data = _read_until_quiet(fd)
                 pkts = split(data, 1)
                 assert pkts[0].get_frame_type_value() == 0x8A
                 assert any(p.get_frame_type_value() == 0x88 and p.frame_id == 0x13 for p in pkts)

@@ -129,10 +129,13 @@ class PtyPort:
 
         Bytes written just before the master noticed the hangup would
         otherwise reach the next host; and that host may have changed the
-        line settings.
+        line settings. Only the output is dropped, and the mode is set without
+        a flush: the next host may already be attached and talking (it opened
+        the line between the hangup and now), and its first request must not
+        be lost.
         """
         try:
-            termios.tcflush(self._master, termios.TCIOFLUSH)
+            termios.tcflush(self._master, termios.TCOFLUSH)
         except termios.error:
             pass
         try:
@@ -140,7 +143,7 @@ class PtyPort:
         except OSError:
             return
         try:
-            tty.setraw(fd)
+            tty.setraw(fd, termios.TCSANOW)
         finally:
             os.close(fd)
 
