@@ -109,12 +109,11 @@ class RollingController:
         self._speed_target = max(0.0, speed_mps)
         self._theta_target = theta_rad
 
-    def steady_thrust_n(self, speed_mps: float, theta_rad: float, accel_mps2: float = 0.0) -> float:
-        """Eq. 34: the total thrust that rolls at (v, theta), accelerating at ``accel_mps2``."""
+    def steady_thrust_n(self, speed_mps: float, theta_rad: float) -> float:
+        """Eq. 34: the total thrust that rolls steadily at (v, theta)."""
         v = self._values
         crr = v["GRND_CRR"]
-        mass = v["GRND_MASS"]
-        resist = v["GRND_DRAG_K"] * speed_mps * abs(speed_mps) + mass * (GRAVITY_MPS2 * crr + accel_mps2)
+        resist = v["GRND_DRAG_K"] * speed_mps * abs(speed_mps) + v["GRND_MASS"] * GRAVITY_MPS2 * crr
         return resist / max(math.sin(theta_rad) + crr * math.cos(theta_rad), 0.05)
 
     def hold_moment_nm(self, theta_rad: float) -> float:
@@ -125,21 +124,27 @@ class RollingController:
     def max_holdable_theta_rad(self, speed_mps: float, ceiling_rad: float, accel_mps2: float = 0.0) -> float:
         """The largest pitch up to ``ceiling_rad`` that f2 >= GRND_F2_MIN allows at this speed.
 
-        A negative ``accel_mps2`` (braking) asks for less forward thrust, so less pitch.
+        The margin is eq. 34's thrust minus what eq. 35's moment takes from
+        the upper pair; a negative ``accel_mps2`` (braking) asks for less
+        forward thrust, so less pitch. Solved by bisection (0.1 deg).
         """
         v = self._values
-        arm = v["MOT_ARM_LEN"]
+        crr = v["GRND_CRR"]
+        resist = v["GRND_DRAG_K"] * speed_mps * abs(speed_mps) + v["GRND_MASS"] * (GRAVITY_MPS2 * crr + accel_mps2)
+        hold = v["GRND_BODY_MASS"] * GRAVITY_MPS2 * v["GRND_COM_OFS"] / v["MOT_ARM_LEN"]
         reserve = 2.0 * v["GRND_F2_MIN"]
+        sin, cos = math.sin, math.cos
 
         def margin(theta: float) -> float:
-            return self.steady_thrust_n(speed_mps, theta, accel_mps2) - self.hold_moment_nm(theta) / arm - reserve
+            s = sin(theta)
+            return resist / max(s + crr * cos(theta), 0.05) - hold * s - reserve
 
         if ceiling_rad <= 0.0 or margin(ceiling_rad) >= 0.0:
             return ceiling_rad
-        lo, hi = 0.0, ceiling_rad
-        if margin(lo) < 0.0:
+        if margin(0.0) < 0.0:
             return 0.0
-        for _ in range(14):
+        lo, hi = 0.0, ceiling_rad
+        for _ in range(10):
             mid = 0.5 * (lo + hi)
             if margin(mid) >= 0.0:
                 lo = mid

@@ -131,8 +131,9 @@ class Simulation:
         plant = self.plant
         pwm = hal.motors.pwm_us
         dt = self.physics_dt_s
-        for _ in range(self.substeps):
-            plant.step(pwm, dt)
+        for _ in range(self.substeps - 1):
+            plant.step(pwm, dt, publish=False)
+        plant.step(pwm, dt)
         clock = hal.clock
         clock.sim_us += self.loop_us
         now_us = clock.sim_us

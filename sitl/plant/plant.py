@@ -91,6 +91,7 @@ class Plant:
         st.thrust_n[:] = thrust_n
         st.consumed_mah = 0.0
         st.consumed_energy_j = 0.0
+        self._unpublished_s = 0.0
 
     def reset_on_ground(self, yaw_rad: float = 0.0) -> None:
         """At rest, level, on the ground at home, motors stopped, battery full (the boot state)."""
@@ -147,10 +148,13 @@ class Plant:
         self._vb_d = 0.0
 
     # ------------------------------------------------------------------ step
-    def step(self, pwm_us: Sequence[float], dt_s: float) -> PlantState:
+    def step(self, pwm_us: Sequence[float], dt_s: float, publish: bool = True) -> PlantState:
         """Advance ``dt_s`` seconds with motor PWM commands (us, motors 1..4).
 
-        Returns :attr:`state`, updated in place.
+        Returns :attr:`state`, updated in place. With ``publish`` False only
+        time, thrust and the battery are refreshed (for the sub-steps between
+        two sensor readings); the next published step reports the specific
+        force averaged since the last one, as an IMU's delta-velocity does.
         """
         st = self.state
         if dt_s != self._dt:
@@ -224,10 +228,13 @@ class Plant:
         st.consumed_mah = bat.consumed_mah
         st.consumed_energy_j = bat.consumed_energy_j
         st.time_s += dt_s
-        if self.on_ground:
-            self._publish_ground(dt_s)
-        else:
-            self._publish_air(dt_s)
+        self._unpublished_s += dt_s
+        if publish:
+            if self.on_ground:
+                self._publish_ground(self._unpublished_s)
+            else:
+                self._publish_air(self._unpublished_s)
+            self._unpublished_s = 0.0
         return st
 
     # ------------------------------------------------------- state publishing
