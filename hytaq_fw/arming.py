@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from typing import TYPE_CHECKING
 
 from .enums import Severity
@@ -17,6 +18,14 @@ PARAMS = [
 
 #: Rudder arming: throttle down and yaw full right (arm) or left (disarm) this long.
 STICK_HOLD_S = 2.0
+
+
+class ArmingMethod(enum.IntEnum):
+    """How the arming state changed (the ARM log message's Method)."""
+
+    RUDDER = 0
+    MAVLINK = 1
+    AUTOMATIC = 2  # landed, auto-disarm, failsafe
 
 
 class Arming:
@@ -48,7 +57,7 @@ class Arming:
             fails.append("GCS failsafe")
         return fails
 
-    def arm(self, force: bool) -> tuple[bool, str]:
+    def arm(self, force: bool, method: ArmingMethod = ArmingMethod.MAVLINK) -> tuple[bool, str]:
         """Arm the motors; returns (accepted, message). ``force`` skips the checks."""
         c = self._copter
         if c.armed:
@@ -62,7 +71,7 @@ class Arming:
                     return self._refuse(fails[0])
             if not c.mode.throttle_low_for_arming(c.rc.throttle):
                 return self._refuse("Throttle too high")
-        c.on_arm()
+        c.on_arm(force, int(method))
         c.send_text(Severity.INFO, "Arming motors")
         return True, "Arming motors"
 
@@ -71,7 +80,8 @@ class Arming:
         self._copter.send_text(Severity.CRITICAL, text)
         return False, text
 
-    def disarm(self, force: bool, reason: str = "") -> tuple[bool, str]:
+    def disarm(self, force: bool, reason: str = "",
+               method: ArmingMethod = ArmingMethod.MAVLINK) -> tuple[bool, str]:
         """Disarm; refused in the air unless forced."""
         c = self._copter
         if not c.armed:
@@ -80,7 +90,7 @@ class Arming:
             text = "Disarm refused: vehicle is airborne"
             c.send_text(Severity.WARNING, text)
             return False, text
-        c.on_disarm()
+        c.on_disarm(force, int(method))
         text = "Disarming motors" + (f" ({reason})" if reason else "")
         c.send_text(Severity.INFO, text)
         return True, text
@@ -100,9 +110,9 @@ class Arming:
         if self._stick_timer_s >= STICK_HOLD_S - 1e-9:
             self._stick_timer_s = 0.0
             if not c.armed:
-                self.arm(force=False)
+                self.arm(force=False, method=ArmingMethod.RUDDER)
             elif c.landed:
-                self.disarm(force=False)
+                self.disarm(force=False, method=ArmingMethod.RUDDER)
 
     def auto_disarm(self, dt_s: float) -> None:
         """As ArduCopter: landed in a flight mode with the throttle stick at zero for DISARM_DELAY."""
@@ -116,4 +126,4 @@ class Arming:
         self._disarm_timer_s += dt_s
         if self._disarm_timer_s >= delay:
             self._disarm_timer_s = 0.0
-            self.disarm(force=True, reason="auto-disarm: landed with throttle down")
+            self.disarm(force=True, reason="auto-disarm: landed with throttle down", method=ArmingMethod.AUTOMATIC)

@@ -27,7 +27,7 @@ from . import (
 )
 from .ahrs import Ahrs
 from .altitude_control import AltitudeController
-from .arming import Arming
+from .arming import Arming, ArmingMethod
 from .attitude_control import AttitudeController
 from .battery import BatteryMonitor
 from .enums import ModeReason, Severity
@@ -69,8 +69,6 @@ SENSOR_PREARM_CHECK = 0x10000000
 SENSORS_PRESENT = (SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SENSOR_GPS | SENSOR_MOTORS
                    | SENSOR_RC_RECEIVER | SENSOR_AHRS | SENSOR_BATTERY | SENSOR_PREARM_CHECK)
 
-#: Period of the radio task (us); XBEE_RATE is reached by counting these.
-_RADIO_TASK_US = 20_000
 _REASONS_BY_NAME = {"rc": ModeReason.RC_COMMAND, "gcs": ModeReason.GCS_COMMAND}
 
 
@@ -150,7 +148,7 @@ class Copter:
         self._ground_exit_timer_s = 0.0
         self._switch_position: int | None = None
         self._ahrs_started = False
-        self._radio_accum_us = 0
+        self._radio_due_us = 0
         self._radio_seq = 0
         self._last_load_pct = 0.0
 
@@ -200,7 +198,7 @@ class Copter:
             Task(self.failsafes.battery_update, "battery_update", 10, 40, 12),
             Task(self._gps_update, "gps_update", 10, 30, 13),
             Task(self.gcs.update, "gcs_update", 50, 1500, 20),
-            Task(self._send_radio_record, "radio_record", 1e6 / _RADIO_TASK_US, 100, 21),
+            Task(self._send_radio_record, "radio_record", 0, 100, 21),
             Task(self._scheduler_report, "scheduler_report", 1, 100, 28),
             Task(self._param_store_poll, "param_store", 2, 500, 30),
         ]
@@ -441,11 +439,14 @@ class Copter:
         return self.arming.arm(force)
 
     def disarm(self, force: bool = False, reason: str = "") -> tuple[bool, str]:
-        """Disarm; refused in the air unless forced."""
-        return self.arming.disarm(force, reason)
+        """Disarm; refused in the air unless forced. With a reason, the firmware disarms by itself."""
+        method = ArmingMethod.AUTOMATIC if reason else ArmingMethod.MAVLINK
+        return self.arming.disarm(force, reason, method)
 
-    def on_arm(self) -> None:
+    def on_arm(self, forced: bool, method: int) -> None:
         """Controllers start from the present state; home is set where the vehicle stands."""
+        if self._log is not None:
+            self._log.arm_state(True, forced, method)
         self.armed = True
         self.landed = True
         self.attitude.reset()
@@ -455,8 +456,10 @@ class Copter:
         if gps.fix_type >= 3:
             self.position.set_home(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
 
-    def on_disarm(self) -> None:
+    def on_disarm(self, forced: bool, method: int) -> None:
         """Motors stop; the body sags back to level inside the cage."""
+        if self._log is not None:
+            self._log.arm_state(False, forced, method)
         self.armed = False
         self.rolling_config = False
         self.motors_off()
@@ -559,13 +562,12 @@ class Copter:
         """The sensor record of XBEE.md at XBEE_RATE, to the radio's UART."""
         port = self.hal.radio_port
         rate = self.params.values["XBEE_RATE"]
-        if port is None or rate <= 0:
+        now = self.time_us()
+        if port is None or rate <= 0 or now < self._radio_due_us:
             return
-        self._radio_accum_us += _RADIO_TASK_US
+        # On a fixed grid of 1/XBEE_RATE (to the loop's resolution); a missed slot is skipped.
         period_us = 1_000_000 // rate
-        if self._radio_accum_us < period_us:
-            return
-        self._radio_accum_us = min(self._radio_accum_us - period_us, period_us)
+        self._radio_due_us = max(self._radio_due_us + period_us, now - now % period_us + period_us)
         flags = (FLAG_ARMED if self.armed else 0) | (FLAG_ON_GROUND if self.landed else 0) \
             | (FLAG_FAILSAFE if self.failsafes.active else 0)
         t = self.telemetry

@@ -1,7 +1,7 @@
 """What the vehicle writes to its DataFlash log, and when (ArduCopter's Log.cpp).
 
-PARM at boot and on every change, MSG for every STATUSTEXT, MODE on every
-change; GRND at the loop rate while rolling; ATT, RCOU, CTUN, IMU and the
+PARM at boot and on every change, MSG for every STATUSTEXT, MODE and ARM on
+every change; GRND at the loop rate while rolling; ATT, RCOU, CTUN, IMU and the
 rolling PIDs at 25 Hz; BAT, PWR, RCIN, WENC and BARO at 10 Hz; PM once a
 second. The simulator adds its own SIM message through the same logger.
 """
@@ -47,6 +47,12 @@ class VehicleLog:
     def text(self, time_us: int, text: str) -> None:
         """A MSG."""
         self.logger.write_msg(time_us, text)
+
+    def arm_state(self, armed: bool, forced: bool, method: int) -> None:
+        """An ARM: the new state, whether the checks were skipped, and how."""
+        c = self._c
+        checks = c.params.values["ARMING_CHECK"]
+        self.logger.write("ARM", c.time_us(), int(armed), checks, int(forced), method)
 
     def mode(self, reason: ModeReason) -> None:
         """A MODE."""

@@ -6,6 +6,8 @@ import math
 
 import pytest
 
+from pymavlink.DFReader import DFReader_binary
+
 from closed_loop import ARM, fly, mean
 from sitl.plant import PlantModel
 
@@ -108,6 +110,20 @@ def test_mission_flies_rolls_and_lands(tmp_path):
     assert all(abs(s.speed_mps) < 0.2 and abs(s.theta_deg) < 5.0 for s in stopped)
     assert max(s.height_m for s in run.between(75.0, 82.0)) > 1.0, "no take-off after rolling"
     assert not h[-1].armed and h[-1].on_ground
+    # The log tells the same story: modes with their reasons, arming, rolling.
+    run.sim.close()
+    log = DFReader_binary(str(tmp_path / "logs" / "00000001.BIN"))
+    modes, arms, grnd = [], [], 0
+    while (m := log.recv_match(type=["MODE", "ARM", "GRND"])) is not None:
+        if m.get_type() == "MODE":
+            modes.append((m.ModeNum, m.Rsn))
+        elif m.get_type() == "ARM":
+            arms.append((m.ArmState, m.Method))
+        else:
+            grnd += 1
+    assert modes == [(0, 26), (2, 1), (40, 1), (2, 1), (9, 1)]
+    assert arms == [(1, 0), (0, 2)]  # rudder arm; disarmed by the firmware on touchdown
+    assert grnd > 100 * 15
     texts = run.texts()
     for expected in ("Arming motors", "Mode ALT_HOLD", "Mode ROLLING", "ROLLING: airborne, landing first",
                      "ROLLING: on the ground, rolling", "ALT_HOLD: stopped and level, flight control active",
