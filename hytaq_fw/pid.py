@@ -53,6 +53,9 @@ class Pid:
         self._error = 0.0
         self._derivative = 0.0
         self._reset = True
+        # Filter coefficients, recomputed only when a cutoff or the step changes.
+        self._filters: tuple[float, float, float] | None = None
+        self._alphas = (1.0, 1.0)
         self.terms = PidTerms()
 
     def reset(self) -> None:
@@ -85,10 +88,15 @@ class Pid:
             self._derivative = 0.0
         else:
             prev = self._error
-            self._error += lowpass_alpha(v.get(flte_key, 0.0), dt_s) * (error - prev)
+            filters = (v.get(flte_key, 0.0), v.get(fltd_key, 0.0), dt_s)
+            if filters != self._filters:
+                self._filters = filters
+                self._alphas = (lowpass_alpha(filters[0], dt_s), lowpass_alpha(filters[1], dt_s))
+            alpha_e, alpha_d = self._alphas
+            self._error += alpha_e * (error - prev)
             if dt_s > 0.0:
                 raw_d = (self._error - prev) / dt_s
-                self._derivative += lowpass_alpha(v.get(fltd_key, 0.0), dt_s) * (raw_d - self._derivative)
+                self._derivative += alpha_d * (raw_d - self._derivative)
         err = self._error
         ki = v[ki_key]
         imax = v[imax_key]

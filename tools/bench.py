@@ -9,7 +9,7 @@ a hover at 2 m, at the default rates (100 Hz loop, physics 400 Hz):
 - full stack: MAVLink TCP server with a connected client, the UDP output,
   the XBee link on a TCP station port with a reader, and DataFlash logging.
 
-    python tools/bench.py [--seconds S] [--json]
+    python tools/bench.py [--seconds S] [--repeats N] [--json]
 """
 
 from __future__ import annotations
@@ -116,22 +116,29 @@ def full_stack(csv: bytes, seconds: float) -> float:
             station.close()
 
 
+def best_of(repeats: int, measure) -> float:
+    """The best of several runs: a shared machine only ever makes a run slower."""
+    return max(measure() for _ in range(repeats))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per figure; the best is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    step = plant_step_us()
+    runs = [plant_step_us() for _ in range(args.repeats)]
+    step = {k: min(r[k] for r in runs) for k in runs[0]}
     result = {
         "plant_step_us": step,
         "plant_only_sim_s_per_cpu_s": {k: 1e6 / (400.0 * v) for k, v in step.items()},
         "firmware_plant_sim_s_per_cpu_s": {
-            "rolling": firmware_and_plant(ROLLING, args.seconds),
-            "hover": firmware_and_plant(HOVER, args.seconds),
+            "rolling": best_of(args.repeats, lambda: firmware_and_plant(ROLLING, args.seconds)),
+            "hover": best_of(args.repeats, lambda: firmware_and_plant(HOVER, args.seconds)),
         },
         "full_stack_sim_s_per_cpu_s": {
-            "rolling": full_stack(ROLLING, args.seconds),
-            "hover": full_stack(HOVER, args.seconds),
+            "rolling": best_of(args.repeats, lambda: full_stack(ROLLING, args.seconds)),
+            "hover": best_of(args.repeats, lambda: full_stack(HOVER, args.seconds)),
         },
     }
     if args.json:
