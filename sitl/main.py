@@ -181,4 +181,21 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         sim.close()
         sim.station_port.close()
+        print(_summary(sim), file=sys.stderr)
     return 0
+
+
+def _summary(sim: Simulation) -> str:
+    """What the links carried and dropped, for the operator (stderr, at exit)."""
+    lines = [f"hytaq-sitl: stopped at {sim.time_s:.2f} simulated s"]
+    for n, st in enumerate(sim.firmware.gcs.stats):
+        dropped = ", ".join(f"{k} {v}" for k, v in st.dropped.items() if v) or "none"
+        lines.append(f"  mavlink channel {n}: {st.rx_frames} frames in, {st.tx_frames} out "
+                     f"({st.tx_dropped} not sent); input dropped: {dropped}")
+    if sim.radio is not None:
+        r = sim.radio.stats
+        bad = ", ".join(f"{k} {v}" for k, v in r["bad_frames"].items() if v) or "none"
+        lines.append(f"  radio: {r['records_sent']} records sent, {r['records_dropped_full']} dropped (link full), "
+                     f"{r['records_lost']} lost on the air; {r['tx_requests']} station transmit requests, "
+                     f"{r['at_commands']} AT commands; bad input: {bad}")
+    return "\n".join(lines)

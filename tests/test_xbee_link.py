@@ -4,6 +4,8 @@ The station's output is split into frames here by the plain rules of the
 format and decoded with digi-xbee's packet classes, not with the emulator's.
 """
 
+import importlib.util
+import io
 import os
 import select
 import socket
@@ -17,6 +19,8 @@ from digi.xbee.packets.factory import build_frame
 from hytaq_fw.xbee_record import RecordError, pack_record, unpack_record
 from sitl.radio import XbeeLink, open_station_port
 from sitl.radio import api_frames as af
+
+ROOT = Path(__file__).resolve().parent.parent
 
 REGISTERS = "AP HV VR SH SL NI MY CE SM SS BD ID CH DH DL".split()
 
@@ -424,3 +428,45 @@ def test_pty_is_raw_for_a_plain_client():
         assert not any(link.stats["bad_frames"].values())   # nothing echoed back
     finally:
         port.close()
+
+
+class _CapturePort:
+    """A station port that keeps what the radio writes (a host that is always there)."""
+
+    name = "capture"
+    connection_count = 1
+    connected = True
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def read(self) -> bytes:
+        return b""
+
+    def write(self, data: bytes) -> None:
+        self.data += data
+
+    def close(self) -> None:
+        pass
+
+
+def test_monitor_counts_the_records_a_full_link_dropped():
+    spec = importlib.util.spec_from_file_location("xbee_monitor", ROOT / "tools" / "xbee_monitor.py")
+    monitor_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(monitor_mod)
+    port = _CapturePort()
+    link = XbeeLink(port, api_mode=2, baud=9600)
+    for seq in range(500):  # 50 records/s for 10 s: more than 9600 baud carries
+        link.vehicle_uart.write(pack_record(seq=seq))
+        link.update(seq * 0.02)
+    link.update(12.0)
+    link.vehicle_uart.write(pack_record(seq=500))  # the line is idle again: this one gets through
+    link.update(13.0)
+    dropped = link.stats["records_dropped_full"]
+    assert dropped > 100
+    out = io.StringIO()
+    monitor = monitor_mod.Monitor(escaped=True, out=out)
+    monitor.feed(bytes(port.data), 13.0)
+    assert monitor.records == 501 - dropped and monitor.bad_records == 0
+    assert monitor.missed_records == dropped
+    assert f"{dropped} missed (sequence gaps)" in monitor.summary()

@@ -5,7 +5,8 @@ Listens on the station radio's serial interface (a device path, or any
 pyserial URL such as ``socket://127.0.0.1:5762``) in Digi API mode 1 or 2,
 takes the Receive Packets of either firmware (0x80 for 802.15.4, 0x90 for
 ZigBee), checks each record's CRC and prints one CSV row per good record,
-with a header row. Bad records and dropped frames are counted on stderr.
+with a header row. Bad records, dropped frames and records missing from the
+sequence (dropped by a full link or lost on the air) are counted on stderr.
 
 Exit codes: 0 done (``--count`` reached, end of stream or Ctrl-C); 2 the port
 cannot be opened or shows no valid API frame within ``--timeout`` seconds.
@@ -48,6 +49,8 @@ class Monitor:
         self.out = out
         self.records = 0
         self.bad_records = 0
+        self.missed_records = 0
+        self._last_seq: int | None = None
         self.writer.writerow(FIELDS)
 
     @property
@@ -71,13 +74,18 @@ class Monitor:
                 print(f"xbee_monitor: bad record from {rx[0]:016X}: {exc}", file=sys.stderr)
                 continue
             self.records += 1
+            # The vehicle numbers its records: a gap is what the link dropped or lost.
+            if self._last_seq is not None:
+                self.missed_records += (record["seq"] - self._last_seq - 1) % 0x10000
+            self._last_seq = record["seq"]
             self.writer.writerow(record.values())
         if frames:
             self.out.flush()
 
     def summary(self) -> str:
         drops = {k: v for k, v in self.parser.drops.items() if v}
-        return (f"xbee_monitor: {self.records} records, {self.bad_records} bad records, "
+        return (f"xbee_monitor: {self.records} records, {self.missed_records} missed (sequence gaps), "
+                f"{self.bad_records} bad records, "
                 f"dropped input {drops or 'none'}")
 
 
