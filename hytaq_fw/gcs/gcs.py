@@ -108,6 +108,8 @@ class GCS:
 
     def update(self) -> None:
         """Handle input, send what is due, flush every channel."""
+        if not self.channels:
+            return
         v = self.vehicle
         now_us = v.time_us()
         for ch in self.channels:
