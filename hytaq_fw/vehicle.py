@@ -590,6 +590,8 @@ class Copter:
         """Once a second: the load figure, SCHED_DEBUG texts every 10 s, and PM."""
         tasks = self.scheduler.task_stats()
         stats = self.scheduler.take_period_stats()
+        if stats.loops == 0:
+            return  # the first tick after boot: no period to report yet
         self._last_load_pct = stats.load_pct
         debug = self.params.values["SCHED_DEBUG"]
         if debug and self.time_us() % 10_000_000 < 1_000_000:

@@ -217,3 +217,40 @@ def test_critical_battery_while_rolling_stops_then_disarms(tmp_path):
     assert "Disarming motors (battery failsafe, stopped)" in texts
     assert max(s.speed_mps for s in run.history) > 1.5, "stopped before it rolled"
     assert not run.history[-1].armed and abs(run.history[-1].speed_mps) < 0.05
+
+
+def test_a_full_disk_stops_the_log_not_the_vehicle(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "LASTLOG.TXT").write_text("0\r\n")
+    (logs / "00000001.BIN").symlink_to("/dev/full")  # every write: ENOSPC
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1550\n" + ARM + "8.0,,,1500,1500,\n")
+    run.advance(25.0)
+    stopped = [t for t in run.texts() if t.startswith("Logging stopped")]
+    assert len(stopped) == 1 and "No space left" in stopped[0]
+    assert run.history[-1].armed and run.history[-1].speed_mps > 2.5
+
+
+def test_a_corrupt_parameter_store_is_kept_aside_and_defaults_used(tmp_path):
+    store = tmp_path / "eeprom.parm"
+    store.write_bytes(b"GRND_SPD_MAX 4\n\xff\xfe garbage \x00\n")
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1000\n")
+    run.advance(1.0)
+    assert run.fw.params.values["GRND_SPD_MAX"] == 6.0
+    assert any("corrupt" in t for t in run.texts()), run.texts()
+    kept = list(tmp_path.glob("eeprom.parm.corrupt-*"))
+    assert len(kept) == 1 and kept[0].read_bytes().startswith(b"GRND_SPD_MAX 4")
+
+
+def test_sched_debug_reports_load_and_the_log_has_pm(tmp_path):
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1000\n", params={"SCHED_DEBUG": 2})
+    run.advance(12.0)
+    assert any(t.startswith("Sched: load ") for t in run.texts())
+    run.sim.close()
+    log = DFReader_binary(str(tmp_path / "logs" / "00000001.BIN"))
+    pms = []
+    while (m := log.recv_match(type="PM")) is not None:
+        pms.append(m)
+    # Once a second: the loop rate and 100 loops (99 in the first second, which starts at 10 ms).
+    assert len(pms) == 12 and pms[0].NL == 99 and all(m.LR == 100 and m.NL == 100 for m in pms[1:])
+    assert all(m.Slip == 0 for m in pms)

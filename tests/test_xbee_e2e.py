@@ -292,6 +292,6 @@ def test_monitor_csv_over_tcp_matches_the_vehicle_log(tmp_path):
     assert tuple(rows[0]) == FIELDS
     records = [dict(zip(FIELDS, map(int, row))) for row in rows[1:]]
     assert len(records) == count
-    assert f"{count} records, 0 bad records" in result.stderr
+    assert f"{count} records, 0 missed (sequence gaps), 0 bad records" in result.stderr
     check_stream(records, 10)
     check_against_log(records, log, rolling_run=False)
