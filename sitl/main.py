@@ -149,7 +149,6 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
                          surface_crr=crr, home=home, rc_script=rc_script, log=not args.no_log,
                          speedup=args.speedup)
     sim = Simulation(options, endpoints, radio)
-    sim.station_port = station
     ready = {
         "tcp": [endpoints[0].url.partition(":")[2]],
         "out": [ep.url for ep in endpoints[1:]],
@@ -180,7 +179,10 @@ def main(argv: list[str] | None = None) -> int:
         sim.run(duration, should_stop=lambda: stop["flag"])
     finally:
         sim.close()
-        sim.station_port.close()
+        for endpoint in sim.hal.gcs_ports:
+            endpoint.close()
+        if sim.radio is not None:
+            sim.radio.port.close()
         print(_summary(sim), file=sys.stderr)
     return 0
 

@@ -67,7 +67,6 @@ class Simulation:
         self.substeps = max(1, int(v["SIM_RATE_HZ"]) // self.loop_rate_hz)
         self.physics_dt_s = 1.0 / (self.loop_rate_hz * self.substeps)
         self._next_sim_log_us = 0
-        self.reboots = 0
         self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
         self._apply_rc(0)
 
@@ -105,7 +104,6 @@ class Simulation:
         """Restart the firmware with its stored parameters; the world goes on."""
         self.firmware.shutdown()
         self.hal.clock.reboot()
-        self.reboots += 1
         self.firmware = self._boot_firmware()
 
     # ---------------------------------------------------------------- loop

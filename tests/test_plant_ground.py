@@ -191,7 +191,7 @@ def test_left_right_differential_turns_at_90_deg(model):
 
 def test_yaw_torque_turns_a_level_vehicle_above_turning_resistance(model):
     """At theta = 0 only the yaw moment is vertical; it must beat mu w N."""
-    b, c, g = model.body, model.cage, model.gravity_mps2
+    c, g = model.cage, model.gravity_mps2
     kq = model.propulsion.yaw_torque_coeff_m
     for thrust_each, dy, turns in ((1.2, 0.6, True), (0.2, 0.05, False)):
         plant = Plant(model)
