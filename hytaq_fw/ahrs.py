@@ -80,16 +80,19 @@ class Ahrs:
 
     def update(self, gyro: tuple[float, float, float], accel: tuple[float, float, float],
                field: tuple[float, float, float] | None, earth_field_ned: tuple[float, float, float],
-               linear_accel_ned: tuple[float, float, float], dt_s: float) -> None:
+               linear_accel_ned: tuple[float, float, float], dt_s: float, field_dt_s: float = 0.0) -> None:
         """One filter step.
 
         Parameters
         ----------
         gyro: body rates (rad/s). accel: specific force (m/s^2), body.
-        field: compass (any unit) or None when no new sample.
+        field: a new compass sample (any unit), or None between samples.
         earth_field_ned: the expected field in NED (same unit).
         linear_accel_ned: known acceleration of the vehicle (m/s^2, NED),
             removed from the accelerometer before the gravity correction.
+        field_dt_s: time since the previous compass sample: its yaw
+            correction covers that whole interval (as DCM does at the
+            compass rate).
         """
         v = self._values
         r = self.r
@@ -117,7 +120,7 @@ class Ahrs:
             self.bias_x = _clamp(self.bias_x + ki * ex, _MAX_BIAS_RADPS)
             self.bias_y = _clamp(self.bias_y + ki * ey, _MAX_BIAS_RADPS)
         if field is not None:
-            err = self._field_heading_error(field, earth_field_ned)
+            err = self._field_heading_error(field, earth_field_ned) * (max(field_dt_s, dt_s) / dt_s)
             k = v["AHRS_YAW_P"] * err
             # A rotation about world down, expressed in body axes.
             cx += k * r[6]

@@ -52,11 +52,12 @@ class GpsSample:
 
 @dataclass(slots=True)
 class CompassSample:
-    """Magnetic field, body FRD (gauss)."""
+    """Magnetic field, body FRD (gauss); `time_us` changes with each new sample."""
 
     field_x: float = 0.0
     field_y: float = 0.0
     field_z: float = 0.0
+    time_us: int = 0
 
 
 @dataclass(slots=True)

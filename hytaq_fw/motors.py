@@ -38,19 +38,28 @@ class ThrustCurve:
 
     def pwm_for_thrust(self, thrust_n: float) -> int:
         """The PWM that gives ``thrust_n`` (clamped to the motor's range)."""
+        pwm = [0]
+        self.fill_pwm((thrust_n,), pwm)
+        return pwm[0]
+
+    def fill_pwm(self, thrusts_n, pwm_us: list[int]) -> None:
+        """``pwm_us[i]`` for each ``thrusts_n[i]``: the inverse of the expo curve."""
         v = self._values
         pwm_min, pwm_max = v["MOT_PWM_MIN"], v["MOT_PWM_MAX"]
-        fraction = thrust_n / v["MOT_THST_MAX"]
-        if fraction <= 0.0:
-            return pwm_min
-        if fraction >= 1.0:
-            return pwm_max
+        span = pwm_max - pwm_min
+        inv_max = 1.0 / v["MOT_THST_MAX"]
         expo = v["MOT_THST_EXPO"]
-        if abs(expo) < 1e-6:
-            throttle = fraction
-        else:
-            throttle = (-(1.0 - expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * fraction)) / (2.0 * expo)
-        return int(round(pwm_min + throttle * (pwm_max - pwm_min)))
+        linear = abs(expo) < 1e-6
+        lin = 1.0 - expo
+        for i, thrust in enumerate(thrusts_n):
+            fraction = thrust * inv_max
+            if fraction <= 0.0:
+                pwm_us[i] = pwm_min
+            elif fraction >= 1.0:
+                pwm_us[i] = pwm_max
+            else:
+                throttle = fraction if linear else (math.sqrt(lin * lin + 4.0 * expo * fraction) - lin) / (2.0 * expo)
+                pwm_us[i] = int(round(pwm_min + throttle * span))
 
     def thrust_for_throttle(self, throttle: float) -> float:
         """Thrust (N) at a throttle fraction 0..1."""
@@ -121,11 +130,8 @@ class Mixer:
         thrusts[2] = 0.5 * front_n - front_split_n
         thrusts[1] = 0.5 * rear_n + rear_split_n
         thrusts[3] = 0.5 * rear_n - rear_split_n
-        curve = self.curve
-        pwm = self.pwm_us
-        for i in range(4):
-            pwm[i] = curve.pwm_for_thrust(thrusts[i])
-        return pwm
+        self.curve.fill_pwm(thrusts, self.pwm_us)
+        return self.pwm_us
 
     def _limit_split(self, base_n: float, split_n: float, idle_n: float, fmax_n: float) -> float:
         room = min(base_n - idle_n, fmax_n - base_n)

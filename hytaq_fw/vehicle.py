@@ -148,6 +148,7 @@ class Copter:
         self._ground_exit_timer_s = 0.0
         self._switch_position: int | None = None
         self._ahrs_started = False
+        self._compass_time_us = 0
         self._radio_due_us = 0
         self._radio_seq = 0
         self._last_load_pct = 0.0
@@ -227,14 +228,20 @@ class Copter:
         gyro = (imu.gyro_x, imu.gyro_y, imu.gyro_z)
         accel = (imu.accel_x, imu.accel_y, imu.accel_z)
         comp = hal.compass
-        field = (comp.field_x, comp.field_y, comp.field_z)
         dec = self.params.values["COMPASS_DEC"]
         earth = (math.cos(dec), math.sin(dec), 0.0)
         dt = self.dt_s
         ahrs = self.ahrs
+        field = None
+        field_dt_s = 0.0
+        if comp.time_us != self._compass_time_us:
+            field = (comp.field_x, comp.field_y, comp.field_z)
+            field_dt_s = (comp.time_us - self._compass_time_us) * 1e-6
+            self._compass_time_us = comp.time_us
         if not self._ahrs_started:
-            ahrs.initialise(accel, field, earth)
+            ahrs.initialise(accel, (comp.field_x, comp.field_y, comp.field_z), earth)
             self._ahrs_started = True
+            field = None
         if self.landed or self.rolling_config:
             # The cage's own acceleration, so that it is not taken for tilt.
             odo = self.odometry
@@ -243,7 +250,7 @@ class Copter:
             lin = (a_fwd * ch - a_lat * sh, a_fwd * sh + a_lat * ch, 0.0)
         else:
             lin = (0.0, 0.0, 0.0)
-        ahrs.update(gyro, accel, field, earth, lin, dt)
+        ahrs.update(gyro, accel, field, earth, lin, dt, field_dt_s)
         self.odometry.update(hal.wheel_encoder, ahrs.rate_y)
         alt = self.altitude
         if not alt.calibrated:

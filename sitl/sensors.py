@@ -54,6 +54,7 @@ class Sensors:
     GPS_VEL_NOISE_MPS = 0.05
     GPS_PERIOD_US = 200_000
     COMPASS_NOISE_G = 0.002
+    COMPASS_PERIOD_US = 100_000  # new compass samples at 10 Hz
     VOLT_NOISE_V = 0.01
     VOLT_STEP_V = 0.01
     CURR_NOISE_A = 0.02
@@ -73,6 +74,7 @@ class Sensors:
         self.gyro_bias = tuple(0.002 * biases.gauss() for _ in range(3))
         self.accel_bias = tuple(0.03 * biases.gauss() for _ in range(3))
         self._next_gps_us = 0
+        self._next_compass_us = 0
 
     def update(self, s: PlantState, now_us: int, cpr: int) -> None:
         """Refresh every sample for the loop that starts at ``now_us``."""
@@ -91,7 +93,9 @@ class Sensors:
         hal.baro.pressure_pa = SEA_LEVEL_PRESSURE_PA * (1.0 - 2.25577e-5 * height_msl) ** 5.25588 \
             + self.BARO_NOISE_PA * self._baro.gauss()
 
-        self._update_compass(s)
+        if now_us >= self._next_compass_us:
+            self._next_compass_us = now_us + self.COMPASS_PERIOD_US
+            self._update_compass(s, now_us)
         self._update_battery(s)
         enc = hal.wheel_encoder
         enc.count = math.floor(s.cage_rel_angle_rad / (2.0 * math.pi) * cpr)
@@ -100,7 +104,7 @@ class Sensors:
             self._next_gps_us = now_us + self.GPS_PERIOD_US
             self._update_gps(s, now_us)
 
-    def _update_compass(self, s: PlantState) -> None:
+    def _update_compass(self, s: PlantState, now_us: int) -> None:
         # Body field = R^T * earth field, R from the plant's quaternion.
         w, x, y, z = s.qw, s.qx, s.qy, s.qz
         en, ee, ed = EARTH_FIELD_NED_G
@@ -112,6 +116,7 @@ class Sensors:
         c.field_x = r00 * en + r10 * ee + r20 * ed + self.COMPASS_NOISE_G * n()
         c.field_y = r01 * en + r11 * ee + r21 * ed + self.COMPASS_NOISE_G * n()
         c.field_z = r02 * en + r12 * ee + r22 * ed + self.COMPASS_NOISE_G * n()
+        c.time_us = now_us
 
     def _update_battery(self, s: PlantState) -> None:
         n = self._batt.gauss

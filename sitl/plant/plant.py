@@ -92,6 +92,7 @@ class Plant:
         st.consumed_mah = 0.0
         st.consumed_energy_j = 0.0
         self._unpublished_s = 0.0
+        self._unpublished_j = 0.0
 
     def reset_on_ground(self, yaw_rad: float = 0.0) -> None:
         """At rest, level, on the ground at home, motors stopped, battery full (the boot state)."""
@@ -152,9 +153,10 @@ class Plant:
         """Advance ``dt_s`` seconds with motor PWM commands (us, motors 1..4).
 
         Returns :attr:`state`, updated in place. With ``publish`` False only
-        time, thrust and the battery are refreshed (for the sub-steps between
-        two sensor readings); the next published step reports the specific
-        force averaged since the last one, as an IMU's delta-velocity does.
+        time and thrust are refreshed (for the sub-steps between two sensor
+        readings); the next published step reports the specific force
+        averaged since the last one, as an IMU's delta-velocity does, and
+        draws the energy of all those steps from the battery.
         """
         st = self.state
         if dt_s != self._dt:
@@ -220,16 +222,19 @@ class Plant:
                     # lift-off while the body swings): the floor holds it.
                     air.pd -= pd_o
 
-        bat = self.battery
-        bat.draw(power, dt_s)
-        st.battery_voltage_v = bat.voltage_v
-        st.battery_current_a = bat.current_a
-        st.electrical_power_w = bat.power_w
-        st.consumed_mah = bat.consumed_mah
-        st.consumed_energy_j = bat.consumed_energy_j
         st.time_s += dt_s
         self._unpublished_s += dt_s
+        self._unpublished_j += power * dt_s
         if publish:
+            # The battery delivers the energy of the steps since the last publish.
+            bat = self.battery
+            bat.draw(self._unpublished_j / self._unpublished_s, self._unpublished_s)
+            self._unpublished_j = 0.0
+            st.battery_voltage_v = bat.voltage_v
+            st.battery_current_a = bat.current_a
+            st.electrical_power_w = bat.power_w
+            st.consumed_mah = bat.consumed_mah
+            st.consumed_energy_j = bat.consumed_energy_j
             if self.on_ground:
                 self._publish_ground(self._unpublished_s)
             else:
