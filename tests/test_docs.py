@@ -19,5 +19,5 @@ def test_readme_downstream_example_is_the_file_the_suite_runs():
 
 def test_readme_names_only_files_that_exist():
     readme = (ROOT / "README.md").read_text()
-    for path in sorted(set(re.findall(r"`((?:tools|examples|params|tests)/[\w./-]+)`", readme))):
+    for path in sorted(set(re.findall(r"`((?:tools|examples|params|tests|docs)/[\w./-]+)`", readme))):
         assert (ROOT / path).exists(), path
