@@ -254,3 +254,28 @@ def test_sched_debug_reports_load_and_the_log_has_pm(tmp_path):
     # Once a second: the loop rate and 100 loops (99 in the first second, which starts at 10 ms).
     assert len(pms) == 12 and pms[0].NL == 99 and all(m.LR == 100 and m.NL == 100 for m in pms[1:])
     assert all(m.Slip == 0 for m in pms)
+
+
+def test_land_selected_while_rolling_stops_levels_and_disarms(tmp_path):
+    rows = "0,1500,1500,1000,1500,1550\n" + ARM + "8.0,,,1500,1500,\n25.0,,,1500,1500,1400\n"
+    run = fly(tmp_path, rows)
+    run.advance(50.0)
+    texts = run.texts()
+    assert "Mode LAND: stopping and levelling first" in texts
+    assert "LAND: stopped and level, flight control active" in texts
+    assert "Disarming motors (landed)" in texts
+    last = run.history[-1]
+    assert not last.armed and last.on_ground and abs(last.theta_deg) < 3.0
+    assert max(s.height_m for s in run.history) < 0.05, "LAND from the ground must not take off"
+
+
+def test_brake_in_flight_levels_and_holds_altitude(tmp_path):
+    rows = ("0,1500,1500,1000,1500,1300\n" + ARM + "7.0,,,1750,1500,\n10.0,,,1500,1500,\n"
+            "12.0,1700,1300,1500,1500,1800\n")  # BRAKE with the sticks still pushed
+    run = fly(tmp_path, rows)
+    run.advance(30.0)
+    braking = run.between(15.0, 30.0)
+    assert all(s.mode == "BRAKE" and s.armed and not s.on_ground for s in braking)
+    heights = [s.height_m for s in braking]
+    assert max(heights) - min(heights) < 0.3
+    assert max(abs(s.att_pitch_deg) for s in braking) < 3.0
