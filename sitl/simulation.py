@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hytaq_fw.enums import Severity
 from hytaq_fw.hal import SerialPort
 from hytaq_fw.vehicle import Copter
 from sitl.hal_sitl import SitlHal
@@ -64,8 +65,12 @@ class Simulation:
         self.sensors = Sensors(self.hal, options.seed, options.home, self.model.cage.radius_m)
         self.loop_rate_hz = self.firmware.loop_rate_hz
         self.loop_us = 1_000_000 // self.loop_rate_hz
-        self.substeps = max(1, int(v["SIM_RATE_HZ"]) // self.loop_rate_hz)
+        self.substeps = max(1, round(v["SIM_RATE_HZ"] / self.loop_rate_hz))
         self.physics_dt_s = 1.0 / (self.loop_rate_hz * self.substeps)
+        if self.substeps * self.loop_rate_hz != v["SIM_RATE_HZ"]:
+            self.firmware.send_text(Severity.WARNING, f"SIM_RATE_HZ {v['SIM_RATE_HZ']} is not a multiple of "
+                                    f"SCHED_LOOP_RATE {self.loop_rate_hz}: physics at "
+                                    f"{self.substeps * self.loop_rate_hz} Hz")
         self._next_sim_log_us = 0
         self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
         self._apply_rc(0)

@@ -279,3 +279,9 @@ def test_brake_in_flight_levels_and_holds_altitude(tmp_path):
     heights = [s.height_m for s in braking]
     assert max(heights) - min(heights) < 0.3
     assert max(abs(s.att_pitch_deg) for s in braking) < 3.0
+
+
+def test_physics_rate_is_rounded_to_a_multiple_of_the_loop_rate_with_a_warning(tmp_path):
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1000\n", params={"SIM_RATE_HZ": 250})
+    assert run.sim.substeps == 2 and run.sim.physics_dt_s == pytest.approx(1 / 200)
+    assert "SIM_RATE_HZ 250 is not a multiple of SCHED_LOOP_RATE 100: physics at 200 Hz" in run.texts()
