@@ -34,7 +34,7 @@ _LIFT_MARGIN = 0.6
 #: Deceleration asked for per m/s of speed above the target when planning the pitch (1/s).
 _BRAKE_GAIN = 1.0
 #: Overspeed tolerated before the pitch planner brakes, as a fraction of the target.
-_BRAKE_DEADBAND = 0.1
+_BRAKE_DEADBAND = 0.05
 #: How far the speed target may lead the speed while accelerating (m/s).
 _SPEED_LEAD_MPS = 0.5
 #: An acceleration towards the target at least this large counts as closing (m/s^2).
