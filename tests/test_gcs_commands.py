@@ -249,3 +249,18 @@ def test_manual_control_and_gcs_presence(bench):
     finally:
         other.close()
     assert len(v.called("gcs_heartbeat")) == seen + 2
+
+
+@pytest.mark.parametrize("mission_type", [M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE,
+                                          M.MAV_MISSION_TYPE_RALLY])
+def test_mission_download_is_empty_and_uploads_are_refused(bench, mission_type):
+    # What a ground station asks on connecting: the lists are empty, so the transfer ends at once.
+    conn = bench.tcp_client()
+    conn.mav.mission_request_list_send(1, 1, mission_type)
+    count = bench.wait(conn, "MISSION_COUNT")
+    assert (count.count, count.mission_type, count.target_system) == (0, mission_type, 255)
+    conn.mav.mission_count_send(1, 1, 3, mission_type)
+    refused = bench.wait(conn, "MISSION_ACK")
+    assert (refused.type, refused.mission_type) == (M.MAV_MISSION_UNSUPPORTED, mission_type)
+    conn.mav.mission_clear_all_send(1, 1, mission_type)
+    assert bench.wait(conn, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED

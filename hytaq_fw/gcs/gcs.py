@@ -97,6 +97,9 @@ class GCS:
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._handle_rc_override,
             M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._handle_manual_control,
             M.MAVLINK_MSG_ID_TIMESYNC: self._handle_timesync,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._handle_mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._handle_mission_upload,
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._handle_mission_clear_all,
         }
 
     @property
@@ -233,6 +236,25 @@ class GCS:
             # just connected, so it gets the version and frame banner again.
             self.vehicle.send_banner()
             self._param_lists[ch.index].start()
+
+    # ---- mission protocol: this vehicle has no AUTO mode, so no missions ------------
+    # Ground stations (QGroundControl, MAVProxy's wp module) ask for the mission,
+    # fence and rally lists on connecting; an empty list ends the transfer cleanly.
+
+    def _handle_mission_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            ch.send(ch.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                getattr(msg, "mission_type", 0)))
+
+    def _handle_mission_upload(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                              M.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0)))
+
+    def _handle_mission_clear_all(self, ch: Channel, msg: Any, now_us: int) -> None:
+        if self._for_us(msg):
+            ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                              M.MAV_MISSION_ACCEPTED, getattr(msg, "mission_type", 0)))
 
     def _handle_param_request_read(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):
