@@ -72,6 +72,7 @@ class Simulation:
                                     f"SCHED_LOOP_RATE {self.loop_rate_hz}: physics at "
                                     f"{self.substeps * self.loop_rate_hz} Hz")
         self._next_sim_log_us = 0
+        self._last_rc_row: list[int] | None = None
         self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
         self._apply_rc(0)
 
@@ -125,8 +126,9 @@ class Simulation:
             rx.channels_us[:] = NEUTRAL_RC_US
             return
         chans = script.channels_at(now_us * 1e-6)
-        for i, pwm in enumerate(chans):
-            rx.channels_us[i] = pwm if pwm else NEUTRAL_RC_US[i]
+        if chans != self._last_rc_row:
+            self._last_rc_row = chans
+            rx.channels_us[:] = [pwm or neutral for pwm, neutral in zip(chans, NEUTRAL_RC_US)]
 
     def step(self) -> None:
         """One main loop of simulated time."""
