@@ -244,17 +244,17 @@ class GCS:
     def _handle_mission_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                getattr(msg, "mission_type", 0)))
+                                                msg.mission_type))
 
     def _handle_mission_upload(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                              M.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0)))
+                                              M.MAV_MISSION_UNSUPPORTED, msg.mission_type))
 
     def _handle_mission_clear_all(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                              M.MAV_MISSION_ACCEPTED, getattr(msg, "mission_type", 0)))
+                                              M.MAV_MISSION_ACCEPTED, msg.mission_type))
 
     def _handle_param_request_read(self, ch: Channel, msg: Any, now_us: int) -> None:
         if self._for_us(msg):

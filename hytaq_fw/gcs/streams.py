@@ -156,8 +156,7 @@ def send_system_time(ch: Channel, v: Any, now_us: int) -> None:
 def send_battery_status(ch: Channel, v: Any, now_us: int) -> None:
     t = v.telemetry
     cells = [min(_UINT16_MAX - 1, int(round(t.battery_voltage_v * 1000.0)))] + [_UINT16_MAX] * 9
-    energy_wh = getattr(t, "battery_energy_wh", None)
-    energy_hj = -1 if energy_wh is None else int(round(energy_wh * 36.0))
+    energy_hj = int(round(t.battery_energy_wh * 36.0))  # hJ consumed
     ch.send(ch.mav.battery_status_encode(
         0, M.MAV_BATTERY_FUNCTION_UNKNOWN, M.MAV_BATTERY_TYPE_UNKNOWN, _INT16_MAX, cells,
         _clamp_int16(t.battery_current_a * 100.0), int(round(t.battery_consumed_mah)), energy_hj,
