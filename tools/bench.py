@@ -7,7 +7,8 @@ a hover at 2 m, at the default rates (100 Hz loop, physics 400 Hz):
 - plant alone: one integration step's cost and what it allows;
 - firmware + plant, no I/O (no endpoints, radio or log);
 - full stack: MAVLink TCP server with a connected client, the UDP output,
-  the XBee link on a TCP station port with a reader, and DataFlash logging.
+  the XBee link on a TCP station port with a reader (both clients in
+  another process), and DataFlash logging.
 
     python tools/bench.py [--seconds S] [--repeats N] [--json]
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -54,19 +55,15 @@ def plant_step_us() -> dict[str, float]:
     return out
 
 
-def _run(sim: Simulation, seconds: float, pump=None) -> float:
+def _run(sim: Simulation, seconds: float) -> float:
     """Simulated seconds per CPU second over ``seconds`` of simulated time."""
     warm_end = sim.time_s + 8.0
     while sim.time_s < warm_end:
         sim.step()
     start_cpu = time.process_time()
     end = sim.time_s + seconds
-    steps = 0
     while sim.time_s < end:
         sim.step()
-        steps += 1
-        if pump is not None and steps % 10 == 0:
-            pump()
     return seconds / (time.process_time() - start_cpu)
 
 
@@ -78,42 +75,45 @@ def firmware_and_plant(csv: bytes, seconds: float) -> float:
         return _run(Simulation(options), seconds)
 
 
+_DRAINER = """
+import select, socket, sys
+udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+udp.bind(("127.0.0.1", 0))
+print(udp.getsockname()[1], flush=True)
+socks = [udp] + [socket.create_connection(("127.0.0.1", int(p))) for p in sys.argv[1:]]
+while True:
+    for s in select.select(socks, [], [])[0]:
+        if not s.recv(65536) and s is not udp:
+            sys.exit(0)
+"""
+
+
 def full_stack(csv: bytes, seconds: float) -> float:
-    """Firmware + plant + MAVLink (TCP client + UDP out) + XBee + DataFlash log."""
+    """Firmware + plant + MAVLink (TCP client + UDP out) + XBee + DataFlash log.
+
+    The ground station and the radio's host are another process, which reads
+    everything the emulator sends, so only the emulator's own CPU is counted.
+    """
     with tempfile.TemporaryDirectory() as tmp:
-        udp_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        udp_sink.bind(("127.0.0.1", 0))
-        udp_sink.setblocking(False)
         tcp = open_endpoint("tcp:127.0.0.1:0")
-        out = open_endpoint(f"udpout:127.0.0.1:{udp_sink.getsockname()[1]}")
         station = open_station_port("tcp:127.0.0.1:0")
-        options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
-                             rc_script=parse_rc_csv(csv, "bench"), log=True, speedup=0.0)
-        sim = Simulation(options, [tcp, out], XbeeLink(station))
-        host, port = tcp.url.split(":")[1:]
-        client = socket.create_connection((host, int(port)))
-        client.setblocking(False)
-        radio_host, radio_port = station.name.split(":")[1:]
-        radio_client = socket.create_connection((radio_host, int(radio_port)))
-        radio_client.setblocking(False)
-
-        def pump() -> None:
-            for sock in (client, radio_client, udp_sink):
-                try:
-                    while sock.recv(65536):
-                        pass
-                except BlockingIOError:
-                    pass
-
+        drainer = subprocess.Popen([sys.executable, "-c", _DRAINER, tcp.url.split(":")[2], station.name.split(":")[2]],
+                                   stdout=subprocess.PIPE, text=True)
         try:
-            return _run(sim, seconds, pump)
+            out = open_endpoint(f"udpout:127.0.0.1:{int(drainer.stdout.readline())}")
+            options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
+                                 rc_script=parse_rc_csv(csv, "bench"), log=True, speedup=0.0)
+            sim = Simulation(options, [tcp, out], XbeeLink(station))
+            try:
+                return _run(sim, seconds)
+            finally:
+                sim.close()
+                out.close()
         finally:
-            sim.close()
-            for sock in (client, radio_client, udp_sink):
-                sock.close()
             tcp.close()
-            out.close()
             station.close()
+            drainer.kill()
+            drainer.wait()
 
 
 def best_of(repeats: int, measure) -> float:
