@@ -36,7 +36,6 @@ class AltitudeController:
         self.vel_pid = Pid(values, "PSC_VELZ_")
         self.target_alt_m = 0.0
         self.target_climb_mps = 0.0
-        self.accel_target_mps2 = 0.0
         self.thrust_n = 0.0
 
     def reset(self, alt_m: float) -> None:
@@ -75,6 +74,5 @@ class AltitudeController:
         a_max = v["PSC_ACC_MAX"]
         accel = self.vel_pid.update(climb_t, climb_mps, dt_s, limit=limited, ff_input=0.0)
         accel = max(-a_max, min(a_max, accel))
-        self.accel_target_mps2 = accel
         self.thrust_n = hover_thrust_n * (GRAVITY_MPS2 + accel) / GRAVITY_MPS2 * angle_boost
         return self.thrust_n

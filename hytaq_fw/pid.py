@@ -63,10 +63,6 @@ class Pid:
         self.integrator = 0.0
         self._reset = True
 
-    def reset_filters(self) -> None:
-        """Restart the filters on the next update, keeping the integrator."""
-        self._reset = True
-
     def update(
         self, target: float, actual: float, dt_s: float, limit: bool = False,
         ff_input: float | None = None, actual_rate: float | None = None,

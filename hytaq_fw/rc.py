@@ -54,7 +54,6 @@ class RcInput:
         self.throttle = 0.0
         self.throttle_us = 0
         self.receiver_ok = False
-        self.last_receiver_us = -1
         self._stick_keys = [(f"RC{n}_TRIM", f"RC{n}_MIN", f"RC{n}_MAX") for n in range(1, 5)]
 
     def set_override(self, channel: int, pwm_us: int, now_us: int) -> None:
@@ -65,11 +64,7 @@ class RcInput:
 
     def update(self, rx: RcInputSample, now_us: int) -> None:
         """Merge receiver and overrides, then normalise the sticks."""
-        if rx.signal_ok:
-            self.receiver_ok = True
-            self.last_receiver_us = now_us
-        else:
-            self.receiver_ok = False
+        self.receiver_ok = rx.signal_ok
         chans = self.channels_us
         chans[:] = rx.channels_us if rx.signal_ok else _NO_SIGNAL
         if any(self._override_us):

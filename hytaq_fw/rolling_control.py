@@ -83,7 +83,6 @@ class RollingOutput:
     theta_moment_nm: float = 0.0
     f1_n: float = 0.0
     f2_n: float = 0.0
-    turn_moment_nm: float = 0.0
     target_turn_radps: float = 0.0
 
 
@@ -109,12 +108,16 @@ class RollingController:
         self._speed_target = max(0.0, speed_mps)
         self._theta_target = theta_rad
 
+    def _resistance_n(self, speed_mps: float, accel_mps2: float = 0.0) -> float:
+        """Eq. 34's numerator: drag plus rolling resistance (plus M a when accelerating)."""
+        v = self._values
+        return (v["GRND_DRAG_K"] * speed_mps * abs(speed_mps)
+                + v["GRND_MASS"] * (GRAVITY_MPS2 * v["GRND_CRR"] + accel_mps2))
+
     def steady_thrust_n(self, speed_mps: float, theta_rad: float) -> float:
         """Eq. 34: the total thrust that rolls steadily at (v, theta)."""
-        v = self._values
-        crr = v["GRND_CRR"]
-        resist = v["GRND_DRAG_K"] * speed_mps * abs(speed_mps) + v["GRND_MASS"] * GRAVITY_MPS2 * crr
-        return resist / max(math.sin(theta_rad) + crr * math.cos(theta_rad), 0.05)
+        crr = self._values["GRND_CRR"]
+        return self._resistance_n(speed_mps) / max(math.sin(theta_rad) + crr * math.cos(theta_rad), 0.05)
 
     def hold_moment_nm(self, theta_rad: float) -> float:
         """Eq. 35: the moment that balances the centre-of-mass offset at theta."""
@@ -130,7 +133,7 @@ class RollingController:
         """
         v = self._values
         crr = v["GRND_CRR"]
-        resist = v["GRND_DRAG_K"] * speed_mps * abs(speed_mps) + v["GRND_MASS"] * (GRAVITY_MPS2 * crr + accel_mps2)
+        resist = self._resistance_n(speed_mps, accel_mps2)
         hold = v["GRND_BODY_MASS"] * GRAVITY_MPS2 * v["GRND_COM_OFS"] / v["MOT_ARM_LEN"]
         reserve = 2.0 * v["GRND_F2_MIN"]
         sin, cos = math.sin, math.cos
@@ -237,6 +240,5 @@ class RollingController:
         out.theta_moment_nm = moment
         out.f1_n = self._mixer.rear_pair_n
         out.f2_n = self._mixer.front_pair_n
-        out.turn_moment_nm = turn
         out.target_turn_radps = target_turn_radps
         return out

@@ -214,9 +214,6 @@ class Telemetry:
     def wheel_distance_m(self) -> float:
         return self._c.odometry.distance_m
 
-    @property
-    def wheel_encoder_count(self) -> int:
-        return self._c.odometry.count
 
     @property
     def pid_speed(self) -> tuple[float, float, float, float, float, float]:

@@ -608,7 +608,8 @@ class Copter:
                 for name, ts in tasks.items():
                     if ts.overruns or ts.slips:
                         self.send_text(Severity.DEBUG, f"Sched: {name} over budget {ts.overruns}x, "
-                                                       f"slipped {ts.slips}x, max {ts.max_us:.0f}us")
+                                                       f"slipped {ts.slips}x, mean {ts.total_us / max(ts.runs, 1):.0f}us "
+                                                       f"max {ts.max_us:.0f}us")
         if self._log is not None:
             self._log.performance(stats, host_timing=debug >= 3)
 

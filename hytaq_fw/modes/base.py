@@ -26,8 +26,6 @@ class Mode:
     number: ModeNumber
     #: "flight", "ground" or "both" (SPEC's domain column).
     domain = "flight"
-    #: The pilot's throttle stick sets the thrust directly.
-    manual_throttle = False
     #: Arming allowed in this mode.
     armable = True
 

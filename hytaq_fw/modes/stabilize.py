@@ -7,7 +7,6 @@ from .base import Mode, ModeNumber
 
 class Stabilize(Mode):
     number = ModeNumber.STABILIZE
-    manual_throttle = True
 
     def run(self, dt_s: float) -> None:
         c = self.copter
