@@ -8,7 +8,9 @@ values changed at run time persist in `STATE_DIR/eeprom.parm` (`ParamStore`).
 
 REAL32 values are kept as the firmware's float32 would hold them, written as
 the shortest decimal that survives the float32 round trip (0.1 stays 0.1, and
-0.1 received as a float32 from a ground station is 0.1 again).
+0.1 received as a float32 from a ground station is 0.1 again). The value of
+an integer parameter is always a plain `int`, of a REAL32 one always a
+`float`; `ParamTable.get_int` and `get_float` say so to the type checker.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeAlias, TypeGuard
 
 __all__ = [
+    "ParamValue",
     "ParamType",
     "ParamDef",
     "param",
@@ -62,6 +66,10 @@ _F32 = struct.Struct("<f")
 _NAME_RE = re.compile(r"[A-Z][A-Z0-9_]{0,15}\Z")
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
 _SEPARATORS_RE = re.compile(r"[\s,=]+")
+_GROUP_RE = re.compile(r"[A-Z]+")
+
+#: A parameter's value: an `int` for the integer types, a `float` for REAL32.
+ParamValue: TypeAlias = float | int
 
 
 class ParamError(ValueError):
@@ -83,7 +91,8 @@ class ParamFileError(ValueError):
 
 def _float32(value: float) -> float:
     """`value` rounded to the nearest float32, as a Python float."""
-    return _F32.unpack(_F32.pack(value))[0]
+    rounded: float = _F32.unpack(_F32.pack(value))[0]
+    return rounded
 
 
 def _canonical_real32(value: float) -> float:
@@ -100,7 +109,7 @@ def _canonical_real32(value: float) -> float:
     return float(f"{f32:.9g}")
 
 
-def _fmt(value: float | int) -> str:
+def _fmt(value: ParamValue) -> str:
     """Readable exact form of a value for messages and documents."""
     if isinstance(value, float):
         if value.is_integer() and abs(value) < 1e15:
@@ -109,7 +118,8 @@ def _fmt(value: float | int) -> str:
     return str(value)
 
 
-def _is_real(value: object) -> bool:
+def _is_real(value: object) -> TypeGuard[float]:
+    """Whether `value` is a real number (an int, a float...) and not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
@@ -124,7 +134,7 @@ class ParamDef:
 
     name: str
     ptype: ParamType
-    default: float | int
+    default: ParamValue
     minimum: float
     maximum: float
     units: str
@@ -164,6 +174,7 @@ class ParamDef:
                 )
             if not isinstance(default, int) or isinstance(default, bool):
                 raise ParamError(f"{name}: default {default!r} of an {ptype.name} must be an int")
+            default = int(default)  # a plain int, not an IntEnum member
         if not lo <= default <= hi:
             raise ParamError(
                 f"{name}: default {_fmt(default)} outside range {_fmt(lo)} .. {_fmt(hi)}"
@@ -188,20 +199,22 @@ class ParamDef:
         object.__setattr__(self, "default", default)
         object.__setattr__(self, "values", values)
 
-    def coerce(self, value: object, source: str = "") -> float | int:
+    def coerce(self, value: object, source: str = "") -> ParamValue:
         """`value` converted to this parameter's type, or `ParamError`.
 
-        Integer types take integral numbers only (3.0 is 3, 3.5 is refused);
-        REAL32 takes any finite number and keeps its float32 canonical form.
-        Values outside the range, NaN and infinities are refused.
+        Integer types take integral numbers only and give a plain `int` (3.0
+        is 3, as ArduPilot casts a PARAM_SET's float; 3.5 is refused); REAL32
+        takes any finite number and gives the `float` of its float32
+        canonical form. Values outside the range, NaN and infinities are
+        refused.
         """
         problem = None
-        result: float | int = 0
+        result: ParamValue = 0
         if not _is_real(value):
             problem = "is not a number"
         else:
             try:
-                x = float(value)  # type: ignore[arg-type]
+                x = float(value)
             except OverflowError:
                 x = math.inf
             if not math.isfinite(x):
@@ -212,7 +225,7 @@ class ParamDef:
                 else:
                     result = _canonical_real32(x)
             elif isinstance(value, int):
-                result = value
+                result = int(value)
             elif not x.is_integer():
                 problem = f"is not an integer ({self.ptype.name})"
             else:
@@ -232,7 +245,7 @@ class ParamDef:
 def param(
     name: str,
     ptype: ParamType,
-    default: float | int,
+    default: ParamValue,
     lo: float,
     hi: float,
     units: str,
@@ -260,6 +273,9 @@ class ParamTable:
     Indices follow name order, so they are stable for a given set of
     parameters as ArduPilot's are. The hot path reads `values` directly; every
     change goes through `set` (or `set_default`) and is announced to listeners.
+    An integer parameter's value is an `int` and a REAL32's a `float`, so
+    `values["X"]` of an integer parameter can index and count; code that
+    needs the exact type from the checker too uses `get_int`/`get_float`.
     """
 
     __slots__ = ("values", "names", "_defs", "_index", "_defaults", "_user_set", "_listeners")
@@ -273,10 +289,10 @@ class ParamTable:
         self.names: tuple[str, ...] = tuple(sorted(by_name))
         self._defs = {n: by_name[n] for n in self.names}
         self._index = {n: i for i, n in enumerate(self.names)}
-        self._defaults: dict[str, float | int] = {n: d.default for n, d in self._defs.items()}
-        self.values: dict[str, float | int] = dict(self._defaults)
+        self._defaults: dict[str, ParamValue] = {n: d.default for n, d in self._defs.items()}
+        self.values: dict[str, ParamValue] = dict(self._defaults)
         self._user_set: set[str] = set()
-        self._listeners: list[Callable[[str, float | int], None]] = []
+        self._listeners: list[Callable[[str, ParamValue], None]] = []
 
     def __len__(self) -> int:
         return len(self.names)
@@ -305,17 +321,32 @@ class ParamTable:
         """The declaration of `name`."""
         return self._def(name)
 
-    def default(self, name: str) -> float | int:
+    def default(self, name: str) -> ParamValue:
         """Current default of `name` (the declaration's, or a defaults file's)."""
         self._def(name)
         return self._defaults[name]
 
-    def get(self, name: str) -> float | int:
+    def get(self, name: str) -> ParamValue:
         """Current value of `name`."""
         self._def(name)
         return self.values[name]
 
-    def set(self, name: str, value: object, *, source: str = "") -> float | int:
+    def get_int(self, name: str) -> int:
+        """Current value of the integer parameter `name`; `ParamError` for a REAL32."""
+        value = self.get(name)
+        if not isinstance(value, int):
+            raise ParamError(f"{name}: a REAL32 parameter, read with get_float")
+        return value
+
+    def get_float(self, name: str) -> float:
+        """Current value of the REAL32 parameter `name`; `ParamError` for an integer one."""
+        value = self.get(name)
+        if isinstance(value, int):
+            raise ParamError(f"{name}: an {self._defs[name].ptype.name} parameter, "
+                             "read with get_int")
+        return value
+
+    def set(self, name: str, value: object, *, source: str = "") -> ParamValue:
         """Change a value at run time and return what is now stored.
 
         Refuses (with `ParamError`, the value unchanged) unknown names, values
@@ -341,13 +372,13 @@ class ParamTable:
         if name not in self._user_set:
             self._store(name, new)
 
-    def _store(self, name: str, new: float | int) -> None:
+    def _store(self, name: str, new: ParamValue) -> None:
         if self.values[name] != new:
             self.values[name] = new
             for listener in self._listeners:
                 listener(name, new)
 
-    def add_listener(self, fn: Callable[[str, float | int], None]) -> None:
+    def add_listener(self, fn: Callable[[str, ParamValue], None]) -> None:
         """Call ``fn(name, value)`` after every change of a value."""
         self._listeners.append(fn)
 
@@ -374,13 +405,13 @@ class ParamTable:
             self.set_default(name, value)
         return warnings
 
-    def changed_from_default(self) -> dict[str, float | int]:
+    def changed_from_default(self) -> dict[str, ParamValue]:
         """Values that differ from their defaults, in index order."""
         defaults = self._defaults
         return {n: v for n, v in self.values.items() if v != defaults[n]}
 
     @staticmethod
-    def as_float(ptype: ParamType, value: float | int) -> float:
+    def as_float(ptype: ParamType, value: ParamValue) -> float:
         """The float32 that ArduPilot puts in PARAM_VALUE.param_value (a C cast)."""
         return _float32(float(value))
 
@@ -459,7 +490,7 @@ class ParamStore:
         self._failing = False
         table.add_listener(self._on_change)
 
-    def _on_change(self, name: str, value: float | int) -> None:
+    def _on_change(self, name: str, value: ParamValue) -> None:
         self.dirty = True
 
     def mark_dirty(self) -> None:
@@ -569,7 +600,8 @@ class ParamStore:
 
 def _group_of(name: str) -> str:
     """Reference section of a name: its leading letters (RC1_MIN -> RC)."""
-    return re.match(r"[A-Z]+", name).group(0)  # type: ignore[union-attr]
+    match = _GROUP_RE.match(name)
+    return match.group(0) if match else name
 
 
 def _cell(text: str) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import math
 import os
 import stat
@@ -156,6 +157,49 @@ def test_integer_coercion(table):
     assert str(err.value) == (
         "SCHED_LOOP_RATE: 350.5 is not an integer (INT16) (range 50 .. 400)")
     assert table.get("SCHED_LOOP_RATE") == 250
+
+
+class _Mode(enum.IntEnum):
+    ALT_HOLD = 2
+
+
+def test_integer_values_are_plain_ints(table, tmp_path):
+    """An int subclass (an IntEnum member) is stored as its int, so the store
+    and the messages show the number."""
+    assert type(table.set("FLTMODE1", _Mode.ALT_HOLD)) is int
+    assert type(table.values["FLTMODE1"]) is int
+    assert type(table.set("BIG_COUNT", np.int64(-7))) is int
+    defined = param("FLTMODE2", I8, _Mode.ALT_HOLD, 0, 17, "", "Flight mode 2")
+    assert type(defined.default) is int
+    store = ParamStore(table, tmp_path / "eeprom.parm")
+    assert store.render().splitlines()[1:] == ["BIG_COUNT -7", "FLTMODE1 2"]
+
+
+def test_typed_accessors(table):
+    table.set("SCHED_LOOP_RATE", 200.0)
+    assert table.get_int("SCHED_LOOP_RATE") == 200
+    assert type(table.get_int("SCHED_LOOP_RATE")) is int
+    assert table.get_float("SIM_CRR") == 0.015
+    table.set("SIM_CRR", 0)
+    assert type(table.get_float("SIM_CRR")) is float
+    with pytest.raises(ParamError, match=r"^SIM_CRR: a REAL32 parameter, read with get_float$"):
+        table.get_int("SIM_CRR")
+    with pytest.raises(ParamError, match=r"^FLTMODE1: an INT8 parameter, read with get_int$"):
+        table.get_float("FLTMODE1")
+    with pytest.raises(ParamError, match="NOPE: unknown parameter"):
+        table.get_int("NOPE")
+
+
+def test_every_value_has_its_declared_python_type(table, tmp_path):
+    """Integer types hold ints and REAL32 floats, whatever numbers came in."""
+    defaults = write(tmp_path / "d.parm", "SCHED_LOOP_RATE 150\nSIM_CRR 0\nFLTMODE1 2.0\n")
+    table.load_defaults(defaults)
+    table.set("GRND_SPD_P", 1)
+    table.set("BIG_COUNT", np.float32(2048.0))
+    for name in table.names:
+        integer = table.definition(name).ptype is not ParamType.REAL32
+        assert type(table.values[name]) is (int if integer else float), name
+        assert type(table.default(name)) is (int if integer else float), name
 
 
 def test_real_coercion(table):
