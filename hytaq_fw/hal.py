@@ -8,6 +8,7 @@ Frames: body FRD, world NED. Units: SI unless a name says otherwise.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -113,22 +114,60 @@ class Clock(Protocol):
 
 
 class Hal(Protocol):
-    """The board: sensors in, actuators out, serial ports, storage, clock."""
+    """The board: sensors in, actuators out, serial ports, storage, clock.
 
-    clock: Clock
-    imu: ImuSample
-    baro: BaroSample
-    gps: GpsSample
-    compass: CompassSample
-    wheel_encoder: WheelEncoderSample
-    battery: BatterySample
-    rc: RcInputSample
-    motors: MotorOutputs
-    # MAVLink channels: index n is channel n (SRn_* stream rates).
-    gcs_ports: list[SerialPort]
-    # The on-board radio's UART (XBee), or None when there is no radio.
-    radio_port: SerialPort | None
-    # Where the parameter store (eeprom.parm) lives.
-    state_dir: Path
-    # Where DataFlash logs go, or None for no log.
-    log_dir: Path | None
+    The firmware reads these objects (and writes `motors`' PWM values) but
+    never replaces them, so a board may hold them as plain attributes.
+    """
+
+    @property
+    def clock(self) -> Clock:
+        """Time since boot."""
+
+    @property
+    def imu(self) -> ImuSample:
+        """The gyro and accelerometer, refreshed every main loop."""
+
+    @property
+    def baro(self) -> BaroSample:
+        """The barometer, refreshed every main loop."""
+
+    @property
+    def gps(self) -> GpsSample:
+        """The latest GPS fix."""
+
+    @property
+    def compass(self) -> CompassSample:
+        """The latest magnetometer sample."""
+
+    @property
+    def wheel_encoder(self) -> WheelEncoderSample:
+        """The cage encoder."""
+
+    @property
+    def battery(self) -> BatterySample:
+        """The power module."""
+
+    @property
+    def rc(self) -> RcInputSample:
+        """The RC receiver."""
+
+    @property
+    def motors(self) -> MotorOutputs:
+        """The motor outputs the firmware writes."""
+
+    @property
+    def gcs_ports(self) -> Sequence[SerialPort]:
+        """MAVLink channels: index n is channel n (SRn_* stream rates)."""
+
+    @property
+    def radio_port(self) -> SerialPort | None:
+        """The on-board radio's UART (XBee), or None when there is no radio."""
+
+    @property
+    def state_dir(self) -> Path:
+        """Where the parameter store (eeprom.parm) lives."""
+
+    @property
+    def log_dir(self) -> Path | None:
+        """Where DataFlash logs go, or None for no log."""

@@ -8,12 +8,14 @@ since the firmware's (last) boot.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hytaq_fw.hal import (
     BaroSample,
     BatterySample,
     CompassSample,
     GpsSample,
+    Hal,
     ImuSample,
     MotorOutputs,
     RcInputSample,
@@ -42,7 +44,7 @@ class SitlHal:
     """Implements :class:`hytaq_fw.hal.Hal` for the simulator."""
 
     def __init__(self, state_dir: Path, gcs_ports: list[SerialPort], radio_port: SerialPort | None,
-                 log_dir: Path | None):
+                 log_dir: Path | None) -> None:
         self.clock = SimClock()
         self.imu = ImuSample()
         self.baro = BaroSample()
@@ -56,3 +58,9 @@ class SitlHal:
         self.radio_port = radio_port
         self.state_dir = state_dir
         self.log_dir = log_dir
+
+
+if TYPE_CHECKING:
+    def _implements_hal(board: SitlHal) -> Hal:
+        """Where mypy checks that the simulated board is a `Hal`."""
+        return board
