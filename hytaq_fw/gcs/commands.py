@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.enums import ModeReason
 from hytaq_fw.gcs.channel import Channel
 
 if TYPE_CHECKING:
@@ -31,7 +32,7 @@ class Command:
 
     command: int
     params: tuple[float, ...]
-    after_ack: list[Callable[[], None]] = field(default_factory=list)
+    after_ack: list[Callable[[], object]] = field(default_factory=list)
 
 
 Handler = Callable[["GCS", Channel, Command], int]
@@ -56,7 +57,7 @@ def _arm_disarm(gcs: GCS, ch: Channel, cmd: Command) -> int:
     return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_FAILED
 
 
-def change_mode(gcs: GCS, number: int, reason: str) -> int:
+def change_mode(gcs: GCS, number: int, reason: ModeReason) -> int:
     """Ask the vehicle for mode `number`; FAILED if it cannot (the vehicle says why)."""
     ok, _ = gcs.vehicle.set_mode(number, reason)
     return M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_FAILED
@@ -66,11 +67,11 @@ def _do_set_mode(gcs: GCS, ch: Channel, cmd: Command) -> int:
     base_mode = max(0, _int(cmd.params[0]))
     if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return M.MAV_RESULT_DENIED
-    return change_mode(gcs, _int(cmd.params[1]), "GCS command")
+    return change_mode(gcs, _int(cmd.params[1]), ModeReason.GCS_COMMAND)
 
 
 def _nav_land(gcs: GCS, ch: Channel, cmd: Command) -> int:
-    return change_mode(gcs, LAND_MODE, "GCS command")
+    return change_mode(gcs, LAND_MODE, ModeReason.GCS_COMMAND)
 
 
 def _set_message_interval(gcs: GCS, ch: Channel, cmd: Command) -> int:
@@ -120,11 +121,11 @@ HANDLERS: dict[int, Handler] = {
 }
 
 
-def from_command_long(msg: Any) -> Command:
+def from_command_long(msg: mavlink.MAVLink_command_long_message) -> Command:
     return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                  msg.param5, msg.param6, msg.param7))
 
 
-def from_command_int(msg: Any) -> Command:
+def from_command_int(msg: mavlink.MAVLink_command_int_message) -> Command:
     return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                  float(msg.x), float(msg.y), msg.z))

@@ -8,15 +8,17 @@ by simulated time (`vehicle.time_us()`), and flushes each channel once.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.enums import ModeReason
 from hytaq_fw.gcs import commands, params_protocol, standard_modes, streams
 from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
 from hytaq_fw.gcs.params_protocol import ParamListSender
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
+from hytaq_fw.gcs.vehicle_interface import GcsVehicle
 from hytaq_fw.hal import SerialPort
 from hytaq_fw.params import ParamDef, ParamType, param
 
@@ -39,6 +41,20 @@ _ON_DEMAND = {
 }
 SENDABLE = frozenset(streams.STREAMED_SENDERS) | _ON_DEMAND
 
+# A handler of one message id: (channel, message, now_us). The dispatch table
+# is keyed by id, so each handler takes that id's message class.
+_Handler = Callable[[Channel, Any, int], None]
+
+
+class _Targeted(Protocol):
+    """A message aimed at one system and component."""
+
+    @property
+    def target_system(self) -> int: ...
+
+    @property
+    def target_component(self) -> int: ...
+
 
 def gcs_param_defs(num_channels: int) -> list[ParamDef]:
     """Parameters of the GCS library for `num_channels` MAVLink channels."""
@@ -51,7 +67,7 @@ def gcs_param_defs(num_channels: int) -> list[ParamDef]:
     ]
 
 
-def _rc_override_channels(msg: Any) -> list[int | None]:
+def _rc_override_channels(msg: mavlink.MAVLink_rc_channels_override_message) -> list[int | None]:
     """RC_CHANNELS_OVERRIDE fields as the facade wants them.
 
     Channels 1-8: UINT16_MAX leaves the channel as is, 0 releases it.
@@ -59,7 +75,7 @@ def _rc_override_channels(msg: Any) -> list[int | None]:
     """
     out: list[int | None] = []
     for i in range(1, 19):
-        raw = getattr(msg, f"chan{i}_raw")
+        raw: int = getattr(msg, f"chan{i}_raw")
         if i <= 8:
             out.append(None if raw == _UINT16_MAX else raw)
         elif raw == 0 or raw == _UINT16_MAX:
@@ -72,10 +88,10 @@ def _rc_override_channels(msg: Any) -> list[int | None]:
 class GCS:
     """MAVLink to ground stations on every port, against the vehicle facade."""
 
-    def __init__(self, vehicle: Any, ports: Sequence[SerialPort]) -> None:
+    def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort]) -> None:
         self.vehicle = vehicle
         self.params = vehicle.params
-        sysid = self.params.values["SYSID_THISMAV"]
+        sysid = self.params.get_int("SYSID_THISMAV")
         self.channels = [Channel(i, port, sysid) for i, port in enumerate(ports)]
         self._schedules = [StreamSchedule(i) for i in range(len(self.channels))]
         self._param_lists = [ParamListSender(i) for i in range(len(self.channels))]
@@ -86,7 +102,7 @@ class GCS:
         self._modes_seq = standard_modes.modes_seq(vehicle.modes)
         self._statustext_id = 0
         self.params.add_listener(self._on_param_change)
-        self._handlers = {
+        self._handlers: dict[int, _Handler] = {
             M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._handle_param_request_list,
             M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._handle_param_request_read,
             M.MAVLINK_MSG_ID_PARAM_SET: self._handle_param_set,
@@ -119,8 +135,8 @@ class GCS:
             for msg in ch.receive():
                 self._handle(ch, msg, now_us)
         values = self.params.values
-        sysid = values["SYSID_THISMAV"]
-        if self.channels and self.channels[0].sysid != sysid:
+        sysid = self.params.get_int("SYSID_THISMAV")
+        if self.channels[0].sysid != sysid:
             for ch in self.channels:
                 ch.sysid = sysid
         if v.mode_number != self._last_mode:
@@ -169,6 +185,7 @@ class GCS:
     # ---- services used by the command handlers ---------------------------------------
 
     def schedule(self, ch: Channel) -> StreamSchedule:
+        """The message schedule of `ch`."""
         return self._schedules[ch.index]
 
     def can_send(self, msg_id: int) -> bool:
@@ -216,21 +233,24 @@ class GCS:
     def _on_param_change(self, name: str, value: float | int) -> None:
         self._param_broadcast[name] = None
 
-    def _for_us(self, msg: Any) -> bool:
+    def _for_us(self, msg: _Targeted) -> bool:
         """Targeted at this vehicle's autopilot (0 counts as "all")."""
         return (msg.target_system in (0, self.channels[0].sysid)
                 and msg.target_component in (0, COMPONENT_ID))
 
-    def _handle(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle(self, ch: Channel, msg: mavlink.MAVLink_message, now_us: int) -> None:
         msg_id = msg.get_msgId()
         if (msg.get_srcSystem() == self.params.values["SYSID_MYGCS"]
-                or (msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and msg.type == M.MAV_TYPE_GCS)):
+                or (isinstance(msg, mavlink.MAVLink_heartbeat_message)
+                    and msg.type == M.MAV_TYPE_GCS)):
             self.vehicle.gcs_heartbeat(now_us)
         handler = self._handlers.get(msg_id)
         if handler is not None:
             handler(ch, msg, now_us)
 
-    def _handle_param_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_param_request_list(self, ch: Channel,
+                                   msg: mavlink.MAVLink_param_request_list_message,
+                                   now_us: int) -> None:
         if self._for_us(msg):
             # As ArduPilot: a parameter download is when a ground station has
             # just connected, so it gets the version and frame banner again.
@@ -241,26 +261,34 @@ class GCS:
     # Ground stations (QGroundControl, MAVProxy's wp module) ask for the mission,
     # fence and rally lists on connecting; an empty list ends the transfer cleanly.
 
-    def _handle_mission_request_list(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_mission_request_list(self, ch: Channel,
+                                     msg: mavlink.MAVLink_mission_request_list_message,
+                                     now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                 msg.mission_type))
 
-    def _handle_mission_upload(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_mission_upload(self, ch: Channel, msg: mavlink.MAVLink_mission_count_message,
+                               now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
                                               M.MAV_MISSION_UNSUPPORTED, msg.mission_type))
 
-    def _handle_mission_clear_all(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_mission_clear_all(self, ch: Channel,
+                                  msg: mavlink.MAVLink_mission_clear_all_message,
+                                  now_us: int) -> None:
         if self._for_us(msg):
             ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
                                               M.MAV_MISSION_ACCEPTED, msg.mission_type))
 
-    def _handle_param_request_read(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_param_request_read(self, ch: Channel,
+                                   msg: mavlink.MAVLink_param_request_read_message,
+                                   now_us: int) -> None:
         if self._for_us(msg):
             params_protocol.handle_request_read(ch, self.params, msg)
 
-    def _handle_param_set(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_param_set(self, ch: Channel, msg: mavlink.MAVLink_param_set_message,
+                          now_us: int) -> None:
         if not self._for_us(msg):
             return
         name, refusal = params_protocol.handle_set(self.params, msg)
@@ -274,7 +302,9 @@ class GCS:
         # Answered on every channel, changed or not (ArduPilot's notify).
         self._param_broadcast[name] = None
 
-    def _handle_request_data_stream(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_request_data_stream(self, ch: Channel,
+                                    msg: mavlink.MAVLink_request_data_stream_message,
+                                    now_us: int) -> None:
         if not self._for_us(msg) or msg.start_stop not in (0, 1):
             return
         rate_hz = msg.req_message_rate if msg.start_stop == 1 else 0
@@ -285,49 +315,56 @@ class GCS:
         elif msg.req_stream_id in schedule.group_of_stream_id:
             schedule.set_group_rate(schedule.group_of_stream_id[msg.req_stream_id], rate_hz)
 
-    def _handle_set_mode(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_set_mode(self, ch: Channel, msg: mavlink.MAVLink_set_mode_message,
+                         now_us: int) -> None:
         if msg.target_system != ch.sysid:
             return
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = commands.change_mode(self, msg.custom_mode, "GCS command")
+            result = commands.change_mode(self, msg.custom_mode, ModeReason.GCS_COMMAND)
         else:
             result = M.MAV_RESULT_DENIED
         self._ack(ch, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
 
-    def _handle_command_long(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_command_long(self, ch: Channel, msg: mavlink.MAVLink_command_long_message,
+                             now_us: int) -> None:
         if self._for_us(msg):
             self._run_command(ch, msg, commands.from_command_long(msg))
 
-    def _handle_command_int(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_command_int(self, ch: Channel, msg: mavlink.MAVLink_command_int_message,
+                            now_us: int) -> None:
         if self._for_us(msg):
             self._run_command(ch, msg, commands.from_command_int(msg))
 
-    def _run_command(self, ch: Channel, msg: Any, cmd: commands.Command) -> None:
+    def _run_command(self, ch: Channel, msg: mavlink.MAVLink_message,
+                     cmd: commands.Command) -> None:
         handler = commands.HANDLERS.get(cmd.command)
         result = M.MAV_RESULT_UNSUPPORTED if handler is None else handler(self, ch, cmd)
         self._ack(ch, msg, cmd.command, result)
         for action in cmd.after_ack:
             action()
 
-    def _ack(self, ch: Channel, msg: Any, command: int, result: int) -> None:
+    def _ack(self, ch: Channel, msg: mavlink.MAVLink_message, command: int, result: int) -> None:
         ch.send(ch.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
                                           msg.get_srcComponent()))
 
-    def _from_my_gcs(self, msg: Any, target_system: int) -> bool:
+    def _from_my_gcs(self, msg: mavlink.MAVLink_message, target_system: int) -> bool:
         """Pilot input: only from SYSID_MYGCS and aimed at this vehicle (as ArduPilot)."""
         return (msg.get_srcSystem() == self.params.values["SYSID_MYGCS"]
                 and target_system == self.channels[0].sysid)
 
-    def _handle_rc_override(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_rc_override(self, ch: Channel, msg: mavlink.MAVLink_rc_channels_override_message,
+                            now_us: int) -> None:
         if (self._from_my_gcs(msg, msg.target_system)
                 and msg.target_component in (0, COMPONENT_ID)):
             self.vehicle.rc_override(_rc_override_channels(msg), now_us)
 
-    def _handle_manual_control(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_manual_control(self, ch: Channel, msg: mavlink.MAVLink_manual_control_message,
+                               now_us: int) -> None:
         if self._from_my_gcs(msg, msg.target):
             self.vehicle.manual_control(msg.x, msg.y, msg.z, msg.r, now_us)
 
-    def _handle_timesync(self, ch: Channel, msg: Any, now_us: int) -> None:
+    def _handle_timesync(self, ch: Channel, msg: mavlink.MAVLink_timesync_message,
+                         now_us: int) -> None:
         if msg.tc1 == 0:
             ch.send(ch.mav.timesync_encode(now_us * 1000, msg.ts1))
 

@@ -12,7 +12,7 @@ goes out as PARAM_VALUE on every channel. Values are C-cast to float.
 
 from __future__ import annotations
 
-from typing import Any
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import Channel
 from hytaq_fw.params import ParamError, ParamTable
@@ -38,13 +38,14 @@ class ParamListSender:
         self.last_burst_us = 0
 
     def start(self) -> None:
+        """Begin (or restart) the list from index 0."""
         self.cursor = 0
 
     def service(self, ch: Channel, table: ParamTable, now_us: int) -> None:
         """Send the next burst if one is due."""
         if self.cursor is None:
             return
-        rate_hz = table.values[self.rate_param] or 1
+        rate_hz = table.get_int(self.rate_param) or 1
         if 0 <= now_us - self.last_burst_us < 1_000_000 // rate_hz:
             return
         self.last_burst_us = now_us
@@ -55,12 +56,14 @@ class ParamListSender:
 
 
 def send_param_value(ch: Channel, table: ParamTable, name: str) -> None:
+    """PARAM_VALUE of `name` on `ch`, its value C-cast to float."""
     ptype = table.definition(name).ptype
     ch.send(ch.mav.param_value_encode(name.encode(), table.as_float(ptype, table.values[name]),
                                       int(ptype), len(table), table.index_of(name)))
 
 
-def handle_request_read(ch: Channel, table: ParamTable, msg: Any) -> None:
+def handle_request_read(ch: Channel, table: ParamTable,
+                        msg: mavlink.MAVLink_param_request_read_message) -> None:
     """PARAM_REQUEST_READ: by index, or by name when the index is -1."""
     if msg.param_index >= 0:
         if msg.param_index >= len(table):
@@ -73,7 +76,8 @@ def handle_request_read(ch: Channel, table: ParamTable, msg: Any) -> None:
     send_param_value(ch, table, name)
 
 
-def handle_set(table: ParamTable, msg: Any) -> tuple[str | None, str | None]:
+def handle_set(table: ParamTable,
+               msg: mavlink.MAVLink_param_set_message) -> tuple[str | None, str | None]:
     """PARAM_SET: returns ``(name to report, refusal text)``.
 
     The name is None for unknown parameters (ignored); the refusal text is

@@ -12,15 +12,15 @@ channel until its `SRn_*` parameter is set again (not saved, as ArduPilot).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import Channel
-from hytaq_fw.params import ParamDef, ParamType, param
+from hytaq_fw.gcs.vehicle_interface import GcsVehicle
+from hytaq_fw.params import ParamDef, ParamType, ParamValue, param
 
 M = mavlink
-SenderFn = Callable[[Channel, Any, int], None]
+SenderFn = Callable[[Channel, GcsVehicle, int], None]
 
 # PID_TUNING axes: the rolling speed loop as ArduRover reports its speed
 # controller (ACCZ), the rolling pitch hold as PITCH.
@@ -43,7 +43,7 @@ def _clamp_int16(value: float) -> int:
     return max(-0x8000, min(_INT16_MAX, int(round(value))))
 
 
-def send_heartbeat(ch: Channel, v: Any, now_us: int) -> None:
+def send_heartbeat(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
             | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
     if v.mode_number == 17:  # BRAKE holds position, as ArduCopter flags it
@@ -54,7 +54,7 @@ def send_heartbeat(ch: Channel, v: Any, now_us: int) -> None:
                                     base, v.mode_number, v.system_status, 3))
 
 
-def send_raw_imu(ch: Channel, v: Any, now_us: int) -> None:
+def send_raw_imu(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     ax, ay, az = t.imu_accel
     gx, gy, gz = t.imu_gyro
@@ -66,13 +66,13 @@ def send_raw_imu(ch: Channel, v: Any, now_us: int) -> None:
         _clamp_int16(mz * 1000.0)))
 
 
-def send_scaled_pressure(ch: Channel, v: Any, now_us: int) -> None:
+def send_scaled_pressure(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     ch.send(ch.mav.scaled_pressure_encode(now_us // 1000, t.baro_pressure_pa / 100.0, 0.0,
                                           _clamp_int16(t.baro_temperature_c * 100.0)))
 
 
-def send_sys_status(ch: Channel, v: Any, now_us: int) -> None:
+def send_sys_status(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     present, enabled, healthy = v.sensors_health
     ch.send(ch.mav.sys_status_encode(
@@ -82,7 +82,7 @@ def send_sys_status(ch: Channel, v: Any, now_us: int) -> None:
         0, 0, 0, 0, 0, 0))
 
 
-def send_gps_raw_int(ch: Channel, v: Any, now_us: int) -> None:
+def send_gps_raw_int(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     eph = min(_UINT16_MAX, int(round(t.gps_eph_cm)))
     ch.send(ch.mav.gps_raw_int_encode(
@@ -92,28 +92,30 @@ def send_gps_raw_int(ch: Channel, v: Any, now_us: int) -> None:
         t.gps_num_sats))
 
 
-def send_extended_sys_state(ch: Channel, v: Any, now_us: int) -> None:
+def send_extended_sys_state(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     ch.send(ch.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state))
 
 
-def send_rc_channels(ch: Channel, v: Any, now_us: int) -> None:
+def send_rc_channels(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     rc = t.rc_channels_us
     count = 0
     for i, pwm in enumerate(rc):
         if pwm > 0:
             count = i + 1
-    ch.send(ch.mav.rc_channels_encode(now_us // 1000, count, *rc[:16], _UINT16_MAX, _UINT16_MAX,
-                                      t.rc_rssi))
+    ch.send(ch.mav.rc_channels_encode(
+        now_us // 1000, count, rc[0], rc[1], rc[2], rc[3], rc[4], rc[5], rc[6], rc[7], rc[8],
+        rc[9], rc[10], rc[11], rc[12], rc[13], rc[14], rc[15], _UINT16_MAX, _UINT16_MAX,
+        t.rc_rssi))
 
 
-def send_servo_output_raw(ch: Channel, v: Any, now_us: int) -> None:
+def send_servo_output_raw(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     s = v.telemetry.servo_pwm_us
     ch.send(ch.mav.servo_output_raw_encode(now_us & 0xFFFFFFFF, 0, s[0], s[1], s[2], s[3],
                                            0, 0, 0, 0))
 
 
-def send_global_position_int(ch: Channel, v: Any, now_us: int) -> None:
+def send_global_position_int(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     ch.send(ch.mav.global_position_int_encode(
         now_us // 1000, _deg_e7(t.lat_deg), _deg_e7(t.lon_deg), int(round(t.alt_msl_m * 1000.0)),
@@ -122,25 +124,25 @@ def send_global_position_int(ch: Channel, v: Any, now_us: int) -> None:
         _cdeg_0_36000(t.heading_deg)))
 
 
-def send_local_position_ned(ch: Channel, v: Any, now_us: int) -> None:
+def send_local_position_ned(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     ch.send(ch.mav.local_position_ned_encode(now_us // 1000, t.pn_m, t.pe_m, t.pd_m,
                                              t.vn_mps, t.ve_mps, t.vd_mps))
 
 
-def send_attitude(ch: Channel, v: Any, now_us: int) -> None:
+def send_attitude(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     ch.send(ch.mav.attitude_encode(now_us // 1000, t.roll_rad, t.pitch_rad, t.yaw_rad,
                                    t.rollspeed_radps, t.pitchspeed_radps, t.yawspeed_radps))
 
 
-def send_pid_tuning(ch: Channel, v: Any, now_us: int) -> None:
+def send_pid_tuning(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     for axis, pid in ((PID_AXIS_SPEED, t.pid_speed), (PID_AXIS_PITCH, t.pid_pitch)):
         ch.send(ch.mav.pid_tuning_encode(axis, *pid))
 
 
-def send_vfr_hud(ch: Channel, v: Any, now_us: int) -> None:
+def send_vfr_hud(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     heading = int(round(t.heading_deg % 360.0)) % 360
     ch.send(ch.mav.vfr_hud_encode(t.airspeed_mps, t.groundspeed_mps, heading,
@@ -148,12 +150,12 @@ def send_vfr_hud(ch: Channel, v: Any, now_us: int) -> None:
                                   t.climb_mps))
 
 
-def send_system_time(ch: Channel, v: Any, now_us: int) -> None:
+def send_system_time(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     # No wall-clock source on board: time_unix_usec 0 means "unknown".
     ch.send(ch.mav.system_time_encode(0, (now_us // 1000) & 0xFFFFFFFF))
 
 
-def send_battery_status(ch: Channel, v: Any, now_us: int) -> None:
+def send_battery_status(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     cells = [min(_UINT16_MAX - 1, int(round(t.battery_voltage_v * 1000.0)))] + [_UINT16_MAX] * 9
     energy_hj = int(round(t.battery_energy_wh * 36.0))  # hJ consumed
@@ -163,14 +165,14 @@ def send_battery_status(ch: Channel, v: Any, now_us: int) -> None:
         int(t.battery_remaining_pct)))
 
 
-def send_wheel_distance(ch: Channel, v: Any, now_us: int) -> None:
+def send_wheel_distance(ch: Channel, v: GcsVehicle, now_us: int) -> None:
     t = v.telemetry
     distances = [0.0] * 16
     distances[0] = t.wheel_distance_m
     ch.send(ch.mav.wheel_distance_encode(now_us, 1, distances))
 
 
-def send_home_position(ch: Channel, v: Any, now_us: int) -> bool:
+def send_home_position(ch: Channel, v: GcsVehicle, now_us: int) -> bool:
     """HOME_POSITION; False (nothing sent) while home is not set."""
     home = v.telemetry.home
     if home is None:
@@ -264,7 +266,7 @@ class StreamSchedule:
         if param_name in self.group_params:
             self._group_rate_override[self.group_params.index(param_name)] = None
 
-    def group_rate(self, group: int, values: dict[str, float | int]) -> float:
+    def group_rate(self, group: int, values: dict[str, ParamValue]) -> float:
         override = self._group_rate_override[group]
         return values[self.group_params[group]] if override is None else override
 
@@ -280,7 +282,7 @@ class StreamSchedule:
         self._intervals[msg_id] = interval_us
         self._msg_due_us[msg_id] = now_us
 
-    def interval_us(self, msg_id: int, values: dict[str, float | int]) -> int:
+    def interval_us(self, msg_id: int, values: dict[str, ParamValue]) -> int:
         """Current interval of `msg_id` on this channel (-1: not sent)."""
         if msg_id in self._intervals:
             return self._intervals[msg_id]
@@ -290,7 +292,7 @@ class StreamSchedule:
                 return _interval_us(rate) if rate > 0 else -1
         return -1
 
-    def due(self, now_us: int, values: dict[str, float | int]) -> list[int]:
+    def due(self, now_us: int, values: dict[str, ParamValue]) -> list[int]:
         """Message ids to send now, advancing their schedule."""
         out = []
         for msg_id, interval in self._intervals.items():
