@@ -12,7 +12,7 @@ from __future__ import annotations
 import enum
 
 from .hal import BatterySample
-from .params import ParamType, param
+from .params import ParamType, ParamValue, param
 
 _ACTIONS = ((0, "None"), (1, "Land (rolling: stop, then disarm)"), (2, "Brake"), (5, "Terminate"))
 
@@ -40,7 +40,7 @@ class BatteryLevel(enum.IntEnum):
 class BatteryMonitor:
     """Voltage (V), current (A), consumed mAh and Wh, and the failsafe level."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, ParamValue]) -> None:
         self._values = values
         self.voltage_v = 0.0
         self.current_a = 0.0

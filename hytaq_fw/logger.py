@@ -21,8 +21,9 @@ from __future__ import annotations
 import math
 import re
 import struct
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import BinaryIO
 
 HEAD_BYTE1 = 0xA3
 HEAD_BYTE2 = 0x95
@@ -144,7 +145,7 @@ class LogMessage:
     def __init__(self, name: str, fields: tuple[tuple[str, str, str, str], ...]) -> None:
         if not _NAME_RE.match(name):
             raise ValueError(f"log message name {name!r}: 1-4 characters A-Z/0-9")
-        fields = tuple(tuple(f) for f in fields)
+        fields = tuple((label, fmt, unit, mult) for label, fmt, unit, mult in fields)
         if not 1 <= len(fields) <= 16:
             raise ValueError(f"{name}: {len(fields)} fields, 1 to 16 allowed")
         labels = []
@@ -189,7 +190,7 @@ class LogMessage:
         """True if some fields take text or arrays, converted before packing."""
         return bool(self._text_indexes or self._array_indexes)
 
-    def encode_values(self, values: tuple) -> tuple:
+    def encode_values(self, values: tuple[object, ...]) -> tuple[object, ...]:
         """Turn str fields into bytes and 'a' sequences into 64 bytes."""
         out = list(values)
         if len(out) != len(self.fields):
@@ -200,7 +201,7 @@ class LogMessage:
                 out[i] = _encode_text(v, _TEXT_SIZES[self.format[i]])
         for i in self._array_indexes:
             v = out[i]
-            if not isinstance(v, (bytes, bytearray)):
+            if isinstance(v, Iterable) and not isinstance(v, (bytes, bytearray)):
                 out[i] = _ARRAY_STRUCT.pack(*v)
         return tuple(out)
 
@@ -280,9 +281,10 @@ class DataFlashLogger:
 
     def __init__(self, log_dir: Path, messages: Iterable[LogMessage], firmware_string: str,
                  flush_threshold_bytes: int = 1 << 20, max_logs: int = MAX_LOG_FILES) -> None:
-        self._types: dict[str, tuple[bytes, object, LogMessage]] = {}
+        # name -> (record header, the type's struct pack, the type)
+        self._types: dict[str, tuple[bytes, Callable[..., bytes], LogMessage]] = {}
         self._buf = bytearray()
-        self._file = None
+        self._file: BinaryIO | None = None
         self._threshold = flush_threshold_bytes
         self.bytes_written = 0
         self.stopped_reason: str | None = None
@@ -343,7 +345,7 @@ class DataFlashLogger:
             self.write("FMTU", 0, type_id, msg.unit_ids, msg.mult_ids)
 
     # -------------------------------------------------------------- hot path
-    def write(self, name: str, *values) -> None:
+    def write(self, name: str, *values: object) -> None:
         """Append one record of type ``name``; values in field order.
 
         Raises KeyError for an unknown name and ValueError for values that do
@@ -422,5 +424,5 @@ class DataFlashLogger:
     def __enter__(self) -> DataFlashLogger:
         return self
 
-    def __exit__(self, *exc_info) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()

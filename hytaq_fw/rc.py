@@ -9,7 +9,7 @@ refresh. Everything is timed in the firmware's clock (simulated time).
 from __future__ import annotations
 
 from .hal import RcInputSample
-from .params import ParamType, param
+from .params import ParamDef, ParamType, ParamValue, param
 
 NUM_CHANNELS = 16
 #: Stick deadzone around trim (PWM), as ArduPilot's RCn_DZ default.
@@ -21,7 +21,7 @@ _NO_SIGNAL = [0] * NUM_CHANNELS
 _MODE_VALUES = ((0, "Stabilize"), (2, "AltHold"), (9, "Land"), (17, "Brake"), (40, "Rolling"))
 
 
-def _channel_params() -> list:
+def _channel_params() -> list[ParamDef]:
     defs = []
     for n in range(1, 9):
         defs += [
@@ -44,7 +44,7 @@ PARAMS = [
 class RcInput:
     """The channels the firmware uses, and the pilot's normalised sticks."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, ParamValue]) -> None:
         self._values = values
         self.channels_us = [0] * NUM_CHANNELS
         self._override_us = [0] * NUM_CHANNELS
@@ -121,7 +121,7 @@ class RcInput:
 
     def mode_switch_position(self) -> int | None:
         """Switch position 1..6 from FLTMODE_CH, or None without a channel or signal."""
-        ch = self._values["FLTMODE_CH"]
+        ch = int(self._values["FLTMODE_CH"])  # an INT8: int() only tells the type checker
         if ch <= 0:
             return None
         pwm = self.channels_us[ch - 1]
