@@ -405,6 +405,15 @@ def test_bad_definitions_and_calls_are_rejected(tmp_path):
     with pytest.raises(ValueError):
         lg.write("MODE", 1, 300, 0, 0)  # does not fit uint8
     lg.close()
+    arrays = DataFlashLogger(tmp_path / "arrays",
+                             (LogMessage("ARR", (("TimeUS", "Q", "s", "F"), ("V", "a", "-", "-"))),),
+                             FIRMWARE)
+    arrays.write("ARR", 1, list(range(32)))
+    with pytest.raises(ValueError):
+        arrays.write("ARR", 2, 5)  # an int16[32] field given one number
+    with pytest.raises(ValueError):
+        arrays.write("ARR", 3, [1, 2])  # too few elements
+    arrays.close()
 
 
 def test_struct_codes_match_pymavlink():
