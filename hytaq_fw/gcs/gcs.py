@@ -20,7 +20,7 @@ from hytaq_fw.gcs.params_protocol import ParamListSender
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
 from hytaq_fw.gcs.vehicle_interface import GcsVehicle
 from hytaq_fw.hal import SerialPort
-from hytaq_fw.params import ParamDef, ParamType, param
+from hytaq_fw.params import ParamDef, ParamType, ParamValue, param
 
 M = mavlink
 STATUSTEXT_LEN = 50
@@ -230,7 +230,7 @@ class GCS:
 
     # ---- input -----------------------------------------------------------------------
 
-    def _on_param_change(self, name: str, value: float | int) -> None:
+    def _on_param_change(self, name: str, value: ParamValue) -> None:
         self._param_broadcast[name] = None
 
     def _for_us(self, msg: _Targeted) -> bool:
