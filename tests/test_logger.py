@@ -80,7 +80,7 @@ def _expected(fmt: str, v):
 
 def _record_values(msg: LogMessage, time_us: int, k: int) -> tuple:
     values = [time_us]
-    for i, (label, fmt, _u, _m) in enumerate(msg.fields[1:], start=1):
+    for i, (_label, fmt, _u, _m) in enumerate(msg.fields[1:], start=1):
         values.append(_value(fmt, k + i))
     if msg.name == "GPS":  # a valid GPS time so that DFReader can set a UTC time base
         values[3], values[4] = GPS_WEEK_MS, GPS_WEEK
@@ -405,6 +405,15 @@ def test_bad_definitions_and_calls_are_rejected(tmp_path):
     with pytest.raises(ValueError):
         lg.write("MODE", 1, 300, 0, 0)  # does not fit uint8
     lg.close()
+    arrays = DataFlashLogger(tmp_path / "arrays",
+                             (LogMessage("ARR", (("TimeUS", "Q", "s", "F"), ("V", "a", "-", "-"))),),
+                             FIRMWARE)
+    arrays.write("ARR", 1, list(range(32)))
+    with pytest.raises(ValueError):
+        arrays.write("ARR", 2, 5)  # an int16[32] field given one number
+    with pytest.raises(ValueError):
+        arrays.write("ARR", 3, [1, 2])  # too few elements
+    arrays.close()
 
 
 def test_struct_codes_match_pymavlink():
