@@ -20,10 +20,11 @@ from sitl.endpoints import open_endpoint
 from sitl.plant import PlantModel
 from sitl.radio import XbeeLink, open_station_port
 from sitl.rcfile import RcFileError, load_rc_file
+from sitl.resources import PARAMS, data_path
 from sitl.sim_params import SIM_PARAMS
 from sitl.simulation import SimOptions, Simulation
 
-DEFAULT_PARAMS = Path(__file__).resolve().parent.parent / "params" / "hytaq.parm"
+DEFAULT_PARAMS = data_path(PARAMS, "hytaq.parm")
 SURFACES = ("linoleum", "carpet", "turf")
 
 

@@ -4,7 +4,6 @@ The station's output is split into frames here by the plain rules of the
 format and decoded with digi-xbee's packet classes, not with the emulator's.
 """
 
-import importlib.util
 import io
 import os
 import select
@@ -19,6 +18,7 @@ from digi.xbee.packets.factory import build_frame
 from hytaq_fw.xbee_record import RecordError, pack_record, unpack_record
 from sitl.radio import XbeeLink, open_station_port
 from sitl.radio import api_frames as af
+from sitl.tools.xbee_monitor import Monitor
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -451,9 +451,6 @@ class _CapturePort:
 
 
 def test_monitor_counts_the_records_a_full_link_dropped():
-    spec = importlib.util.spec_from_file_location("xbee_monitor", ROOT / "tools" / "xbee_monitor.py")
-    monitor_mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(monitor_mod)
     port = _CapturePort()
     link = XbeeLink(port, api_mode=2, baud=9600)
     for seq in range(500):  # 50 records/s for 10 s: more than 9600 baud carries
@@ -465,7 +462,7 @@ def test_monitor_counts_the_records_a_full_link_dropped():
     dropped = link.stats["records_dropped_full"]
     assert dropped > 100
     out = io.StringIO()
-    monitor = monitor_mod.Monitor(escaped=True, out=out)
+    monitor = Monitor(escaped=True, out=out)
     monitor.feed(bytes(port.data), 13.0)
     assert monitor.records == 501 - dropped and monitor.bad_records == 0
     assert monitor.missed_records == dropped

@@ -24,14 +24,12 @@ import time
 import timeit
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from sitl.endpoints import open_endpoint  # noqa: E402
-from sitl.plant import Plant, PlantModel  # noqa: E402
-from sitl.radio import XbeeLink, open_station_port  # noqa: E402
-from sitl.rcfile import parse_rc_csv  # noqa: E402
-from sitl.simulation import SimOptions, Simulation  # noqa: E402
+from sitl.endpoints import open_endpoint
+from sitl.main import DEFAULT_PARAMS
+from sitl.plant import Plant, PlantModel
+from sitl.radio import XbeeLink, open_station_port
+from sitl.rcfile import parse_rc_csv
+from sitl.simulation import SimOptions, Simulation
 
 ROLLING = b"time_s,ch3,ch4,ch5\n0,1000,1500,1550\n3,1000,2000,\n6,1000,1500,\n8,1500,1500,\n"
 HOVER = b"time_s,ch3,ch4,ch5\n0,1000,1500,1300\n3,1000,2000,\n6,1000,1500,\n7,1700,1500,\n9,1500,1500,\n"
@@ -70,7 +68,7 @@ def _run(sim: Simulation, seconds: float) -> float:
 def firmware_and_plant(csv: bytes, seconds: float) -> float:
     """Firmware + plant without I/O."""
     with tempfile.TemporaryDirectory() as tmp:
-        options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
+        options = SimOptions(state_dir=Path(tmp), defaults_files=[DEFAULT_PARAMS],
                              rc_script=parse_rc_csv(csv, "bench"), log=False, speedup=0.0)
         return _run(Simulation(options), seconds)
 
@@ -101,7 +99,7 @@ def full_stack(csv: bytes, seconds: float) -> float:
                                    stdout=subprocess.PIPE, text=True)
         try:
             out = open_endpoint(f"udpout:127.0.0.1:{int(drainer.stdout.readline())}")
-            options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm"],
+            options = SimOptions(state_dir=Path(tmp), defaults_files=[DEFAULT_PARAMS],
                                  rc_script=parse_rc_csv(csv, "bench"), log=True, speedup=0.0)
             sim = Simulation(options, [tcp, out], XbeeLink(station))
             try:

@@ -19,14 +19,12 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from hytaq_fw.battery import BatteryLevel  # noqa: E402
-from sitl import range_model  # noqa: E402
-from sitl.plant import PlantModel  # noqa: E402
-from sitl.rcfile import parse_rc_csv  # noqa: E402
-from sitl.simulation import SimOptions, Simulation  # noqa: E402
+from hytaq_fw.battery import BatteryLevel
+from sitl import range_model
+from sitl.main import DEFAULT_PARAMS
+from sitl.plant import PlantModel
+from sitl.rcfile import parse_rc_csv
+from sitl.simulation import SimOptions, Simulation
 
 PAPER_KM = {"linoleum": 9.0, "carpet": 8.5, "turf": 5.2}
 
@@ -40,7 +38,7 @@ def run(surface: str, speed_mps: float, limit_s: float = 7200.0) -> dict:
         params.write_text("BATT_FS_LOW_ACT 0\nBATT_FS_CRT_ACT 1\n")
         throttle = 1100 + round(800 * speed_mps / 6.0)
         csv = f"time_s,ch3,ch4,ch5\n0,1000,1500,1550\n3,1000,2000,\n6,1000,1500,\n8,{throttle},1500,\n"
-        options = SimOptions(state_dir=Path(tmp), defaults_files=[ROOT / "params" / "hytaq.parm", params],
+        options = SimOptions(state_dir=Path(tmp), defaults_files=[DEFAULT_PARAMS, params],
                              surface_crr=crr, rc_script=parse_rc_csv(csv.encode(), "endurance"), log=False,
                              speedup=0.0)
         sim = Simulation(options)

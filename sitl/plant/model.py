@@ -12,10 +12,12 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+from sitl.resources import PARAMS, data_path
+
 from .battery import BatteryModel
 from .propulsion import Propulsion
 
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "params" / "hytaq_model.json"
+DEFAULT_MODEL_PATH = data_path(PARAMS, "hytaq_model.json")
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,1 @@
+"""Installed as ``sitl.examples``: the example RC command files (see setup.py)."""
