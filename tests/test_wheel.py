@@ -176,10 +176,18 @@ def test_emulator_takes_a_user_defaults_file(installed: Installed):
     assert "SYSID 7" in done.stderr, done.stderr
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_console_script_help(installed: Installed, script: str):
-    done = installed.run(script, "--help")
-    assert done.stdout.startswith(f"usage: {script}"), done.stdout
+def test_every_console_script_runs(installed: Installed):
+    """``--help`` of each, all at once (each imports its part of the package and its dependencies)."""
+    procs = {script: subprocess.Popen([installed.venv / "bin" / script, "--help"], cwd=installed.work,
+                                      env=installed.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True)
+             for script in SCRIPTS}
+    failed = []
+    for script, proc in procs.items():
+        out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+        if proc.returncode != 0 or not out.startswith(f"usage: {script}"):
+            failed.append(f"{script} --help exited {proc.returncode}\n--- stdout\n{out}\n--- stderr\n{err}")
+    assert not failed, "\n".join(failed) + "\n" + installed.listing
 
 
 def test_range_analysis_json(installed: Installed):
