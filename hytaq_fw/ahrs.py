@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+from .constants import GRAVITY_MPS2
 from .params import ParamType, param
 
 PARAMS = [
@@ -25,7 +26,6 @@ PARAMS = [
           "Gyro bias learning gain"),
 ]
 
-GRAVITY_MPS2 = 9.80665
 _MAX_BIAS_RADPS = math.radians(5.0)
 
 

@@ -9,18 +9,17 @@ hover thrust is from MOT_THST_HOVER.
 
 from __future__ import annotations
 
-from .params import ParamType, param
-from .pid import Pid
+from .constants import GRAVITY_MPS2
+from .params import ParamDef, ParamType, param
+from .pid import Pid, PidTerm, pid_params
 
-GRAVITY_MPS2 = 9.80665
-
-PARAMS = [
+PARAMS: list[ParamDef] = [
     param("PSC_POSZ_P", ParamType.REAL32, 1.0, 0.1, 5.0, "1/s", "Altitude error to climb rate target"),
-    param("PSC_VELZ_P", ParamType.REAL32, 4.0, 0.1, 20.0, "1/s", "Climb rate error to vertical acceleration"),
-    param("PSC_VELZ_I", ParamType.REAL32, 2.0, 0.0, 20.0, "1/s^2", "Climb rate loop I gain"),
-    param("PSC_VELZ_D", ParamType.REAL32, 0.0, 0.0, 5.0, "", "Climb rate loop D gain"),
-    param("PSC_VELZ_IMAX", ParamType.REAL32, 4.0, 0.0, 9.8, "m/s^2", "Climb rate loop integrator limit"),
-    param("PSC_VELZ_FLTE", ParamType.REAL32, 5.0, 0.0, 100.0, "Hz", "Climb rate error filter"),
+    *pid_params("PSC_VELZ_", "Climb rate loop",
+                p=PidTerm(4.0, 0.1, 20.0, "1/s", "Climb rate error to vertical acceleration"),
+                i=PidTerm(2.0, 0.0, 20.0, "1/s^2"), d=PidTerm(0.0, 0.0, 5.0, ""),
+                imax=PidTerm(4.0, 0.0, 9.8, "m/s^2"),
+                flte=PidTerm(5.0, 0.0, 100.0, "Hz", "Climb rate error filter")),
     param("PSC_ACC_MAX", ParamType.REAL32, 5.0, 1.0, 9.8, "m/s^2", "Largest vertical acceleration target"),
     param("PILOT_SPEED_UP", ParamType.INT16, 250, 50, 500, "cm/s", "Climb rate at full throttle in ALT_HOLD"),
     param("PILOT_SPEED_DN", ParamType.INT16, 150, 0, 500, "cm/s", "Descent rate at zero throttle in ALT_HOLD (0: PILOT_SPEED_UP)"),

@@ -6,12 +6,14 @@ import enum
 from typing import TYPE_CHECKING
 
 from .enums import Severity
-from .params import ParamType, param
+from .params import ParamDef, ParamType, param
 
 if TYPE_CHECKING:
     from .vehicle import Copter
 
-PARAMS = [
+from .transition import Domain
+
+PARAMS: list[ParamDef] = [
     param("ARMING_CHECK", ParamType.INT8, 1, 0, 1, "", "Pre-arm checks", ((0, "Disabled"), (1, "All"))),
     param("DISARM_DELAY", ParamType.INT8, 10, 0, 127, "s", "Disarm after this long landed with zero throttle in a flight mode (0 never)"),
 ]
@@ -31,7 +33,7 @@ class ArmingMethod(enum.IntEnum):
 class Arming:
     """Decides whether the motors may arm, and arms or disarms them."""
 
-    def __init__(self, copter: "Copter"):
+    def __init__(self, copter: Copter) -> None:
         self._copter = copter
         self._stick_timer_s = 0.0
         self._disarm_timer_s = 0.0
@@ -39,7 +41,7 @@ class Arming:
     def prearm_failures(self) -> list[str]:
         """Why arming would be refused (empty when the checks pass)."""
         c = self._copter
-        fails = []
+        fails: list[str] = []
         v = c.params.values
         if not c.ahrs.healthy:
             fails.append("AHRS not healthy")
@@ -63,7 +65,7 @@ class Arming:
         if c.armed:
             return True, "Already armed"
         if not force:
-            if not c.mode.armable:
+            if not c.mode.allows_arming(method):
                 return self._refuse(f"Mode {c.mode.name} not armable")
             if c.params.values["ARMING_CHECK"]:
                 fails = self.prearm_failures()
@@ -86,7 +88,7 @@ class Arming:
         c = self._copter
         if not c.armed:
             return True, "Already disarmed"
-        if not force and not c.landed:
+        if not force and not c.transition.on_ground:
             text = "Disarm refused: vehicle is airborne"
             c.send_text(Severity.WARNING, text)
             return False, text
@@ -111,14 +113,15 @@ class Arming:
             self._stick_timer_s = 0.0
             if not c.armed:
                 self.arm(force=False, method=ArmingMethod.RUDDER)
-            elif c.landed:
+            elif c.transition.on_ground:
                 self.disarm(force=False, method=ArmingMethod.RUDDER)
 
     def auto_disarm(self, dt_s: float) -> None:
         """As ArduCopter: landed in a flight mode with the throttle stick at zero for DISARM_DELAY."""
         c = self._copter
         delay = c.params.values["DISARM_DELAY"]
-        idle = c.armed and c.landed and not c.rolling_config and c.mode.domain == "flight" \
+        t = c.transition
+        idle = c.armed and t.on_ground and not t.rolling and c.mode.domain is Domain.FLIGHT \
             and c.rc.throttle <= 0.02
         if not idle or delay <= 0:
             self._disarm_timer_s = 0.0

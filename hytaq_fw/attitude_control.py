@@ -12,21 +12,18 @@ from __future__ import annotations
 import math
 
 from .ahrs import Ahrs
-from .params import ParamType, param
-from .pid import Pid
+from .params import ParamDef, ParamType, param
+from .pid import Pid, PidTerm, pid_params
 
 
-def _rate_pid_params(axis: str, p: float, i: float, d: float, imax: float) -> list:
-    return [
-        param(f"ATC_RAT_{axis}_P", ParamType.REAL32, p, 0.0, 2.0, "N.m/(rad/s)", f"{axis} rate loop P gain"),
-        param(f"ATC_RAT_{axis}_I", ParamType.REAL32, i, 0.0, 2.0, "N.m/rad", f"{axis} rate loop I gain"),
-        param(f"ATC_RAT_{axis}_D", ParamType.REAL32, d, 0.0, 0.5, "N.m/(rad/s^2)", f"{axis} rate loop D gain"),
-        param(f"ATC_RAT_{axis}_IMAX", ParamType.REAL32, imax, 0.0, 2.0, "N.m", f"{axis} rate loop integrator limit"),
-        param(f"ATC_RAT_{axis}_FLTD", ParamType.REAL32, 20.0, 0.0, 200.0, "Hz", f"{axis} rate loop derivative filter"),
-    ]
+def _rate_pid_params(axis: str, p: float, i: float, d: float, imax: float) -> list[ParamDef]:
+    return pid_params(f"ATC_RAT_{axis}_", f"{axis} rate loop",
+                      p=PidTerm(p, 0.0, 2.0, "N.m/(rad/s)"), i=PidTerm(i, 0.0, 2.0, "N.m/rad"),
+                      d=PidTerm(d, 0.0, 0.5, "N.m/(rad/s^2)"), imax=PidTerm(imax, 0.0, 2.0, "N.m"),
+                      fltd=PidTerm(20.0, 0.0, 200.0, "Hz"))
 
 
-PARAMS = [
+PARAMS: list[ParamDef] = [
     param("ATC_ANG_RLL_P", ParamType.REAL32, 6.0, 0.5, 20.0, "1/s", "Roll angle error to roll rate target"),
     param("ATC_ANG_PIT_P", ParamType.REAL32, 6.0, 0.5, 20.0, "1/s", "Pitch angle error to pitch rate target"),
     param("ATC_ANG_YAW_P", ParamType.REAL32, 4.0, 0.5, 20.0, "1/s", "Yaw angle error to yaw rate target"),

@@ -2,7 +2,8 @@
 
 Each is timed in the firmware's clock (simulated time), so a test that stops
 its heartbeats sees the failsafe at the same simulated moment at any speedup.
-An active failsafe makes HEARTBEAT's system_status CRITICAL.
+An active failsafe makes HEARTBEAT's system_status CRITICAL; each start and
+clear is logged as ERR.
 """
 
 from __future__ import annotations
@@ -11,8 +12,10 @@ from typing import TYPE_CHECKING
 
 from .battery import BatteryLevel
 from .enums import FailsafeAction, ModeReason, Severity
-from .modes import ModeNumber
-from .params import ParamType, param
+from .log_structures import ErrorSubsystem
+from .modes import Mode, ModeNumber
+from .params import ParamDef, ParamType, param
+from .transition import Domain
 
 if TYPE_CHECKING:
     from .vehicle import Copter
@@ -23,7 +26,7 @@ _STOPPED_HOLD_S = 2.0
 
 _FS_ACTIONS = ((0, "Disabled"), (1, "Enabled: land, or stop when rolling"), (2, "Enabled: brake"))
 
-PARAMS = [
+PARAMS: list[ParamDef] = [
     param("FS_THR_ENABLE", ParamType.INT8, 1, 0, 2, "", "RC (throttle) failsafe", _FS_ACTIONS),
     param("FS_THR_VALUE", ParamType.INT16, 975, 910, 1100, "PWM", "Throttle PWM below which the RC failsafe triggers"),
     param("RC_FS_TIMEOUT", ParamType.REAL32, 1.0, 0.1, 10.0, "s", "RC input lost for this long triggers the RC failsafe"),
@@ -35,15 +38,16 @@ PARAMS = [
 class Failsafes:
     """Watches the RC link, the ground station and the battery; acts once per event."""
 
-    def __init__(self, copter: "Copter"):
+    def __init__(self, copter: Copter) -> None:
         self._copter = copter
         self.rc = False
         self.gcs = False
         self.battery = BatteryLevel.OK
         self._last_gcs_heartbeat_us: int | None = None
         self._rc_lost_since_us: int | None = None
-        # A battery failsafe that stopped a rolling vehicle disarms it once it stands still.
-        self._disarm_when_stopped = False
+        # A battery failsafe that stopped a rolling vehicle disarms it once it stands still,
+        # unless another mode was chosen meanwhile.
+        self._stopping_mode: Mode | None = None
         self._stopped_s = 0.0
 
     @property
@@ -71,35 +75,39 @@ class Failsafes:
         rc_failed = bool(v["FS_THR_ENABLE"]) and (lost or low_throttle)
         if rc_failed and not self.rc:
             self.rc = True
+            c.log_failsafe(ErrorSubsystem.FAILSAFE_RADIO, True)
             c.send_text(Severity.CRITICAL, "Radio failsafe")
             self._act(v["FS_THR_ENABLE"], ModeReason.RADIO_FAILSAFE)
         elif not rc_failed and self.rc:
             self.rc = False
-            c.resync_mode_switch()
+            c.log_failsafe(ErrorSubsystem.FAILSAFE_RADIO, False)
+            c.mode_switch.resync()
             c.send_text(Severity.INFO, "Radio failsafe cleared")
         # GCS: heartbeats stopped for FS_GCS_TIMEOUT after one was seen.
         seen = self._last_gcs_heartbeat_us
         gcs_failed = bool(v["FS_GCS_ENABLE"]) and seen is not None and now - seen >= v["FS_GCS_TIMEOUT"] * 1e6
         if gcs_failed and not self.gcs:
             self.gcs = True
+            c.log_failsafe(ErrorSubsystem.FAILSAFE_GCS, True)
             c.send_text(Severity.CRITICAL, "GCS failsafe")
             self._act(v["FS_GCS_ENABLE"], ModeReason.GCS_FAILSAFE)
         elif not gcs_failed and self.gcs:
             self.gcs = False
+            c.log_failsafe(ErrorSubsystem.FAILSAFE_GCS, False)
             c.send_text(Severity.INFO, "GCS failsafe cleared")
         self._disarm_once_stopped()
 
     def _disarm_once_stopped(self) -> None:
         """After a battery failsafe stopped the rolling vehicle: disarm at rest, as LAND does on touchdown."""
         c = self._copter
-        if not self._disarm_when_stopped:
+        if self._stopping_mode is None:
             return
-        if not c.armed or c.mode.number != ModeNumber.BRAKE:
-            self._disarm_when_stopped = False
+        if not c.armed or c.mode is not self._stopping_mode:
+            self._stopping_mode = None
             return
         self._stopped_s = self._stopped_s + 0.1 if abs(c.odometry.speed_mps) < _STOPPED_MPS else 0.0
         if self._stopped_s >= _STOPPED_HOLD_S:
-            self._disarm_when_stopped = False
+            self._stopping_mode = None
             c.disarm(force=True, reason="battery failsafe, stopped")
 
     def battery_update(self) -> None:
@@ -110,6 +118,7 @@ class Failsafes:
         if level <= self.battery:
             return
         self.battery = level
+        c.log_failsafe(ErrorSubsystem.FAILSAFE_BATT, True)
         v = c.params.values
         if level == BatteryLevel.CRITICAL:
             text, action = "Battery failsafe: critical", v["BATT_FS_CRT_ACT"]
@@ -125,12 +134,12 @@ class Failsafes:
             return
         if action == FailsafeAction.TERMINATE:
             c.disarm(force=True, reason="failsafe terminate")
-        elif action == FailsafeAction.BRAKE or c.rolling_config or c.mode.domain == "ground":
+        elif action == FailsafeAction.BRAKE or c.transition.rolling or c.mode.domain is Domain.GROUND:
             c.set_mode(ModeNumber.BRAKE, reason)
             if action == FailsafeAction.LAND and reason == ModeReason.BATTERY_FAILSAFE:
-                self._disarm_when_stopped = True
+                self._stopping_mode = c.mode
                 self._stopped_s = 0.0
-        elif c.landed:
+        elif c.transition.on_ground:
             c.disarm(force=True, reason="failsafe on the ground")
         else:
             c.set_mode(ModeNumber.LAND, reason)

@@ -12,15 +12,13 @@ Messages
 --------
 MODE  TimeUS, Mode, ModeNum, Rsn                 mode number twice (ArduPilot), reason
 ATT   TimeUS, DesRoll, Roll, DesPitch, Pitch, DesYaw, Yaw   deg, aviation angles
-RATE  body rates desired/actual (deg/s) and outputs (-1..1); A = vertical accel (m/s/s)
-PIDR, PIDP, PIDY  rate controllers; PIDA  vertical acceleration controller;
 PIDS  rolling speed controller (m/s); PIDT  rolling pitch-hold controller (deg);
-      all: TimeUS, Tar, Act, Err, P, I, D, FF, Dmod, SRate, Limit
+      both: TimeUS, Tar, Act, Err, P, I, D, FF, Dmod, SRate, Limit
 CTUN  TimeUS, ThI, ThO, ThH (0..1), DAlt, Alt, BAlt (m), DCRt, CRt (m/s)
 BAT   TimeUS, Inst, Volt, VoltR (V), Curr (A), CurrTot (mAh), EnrgTot (Wh),
       Res (Ohm), RemPct (%)
 PWR   TimeUS, Pwr (W electrical), Enrg (Wh), Dist (m travelled)
-RCIN  TimeUS, C1..C14 (us);  RCI2  TimeUS, C15, C16 (us), OMask (override bits)
+RCIN  TimeUS, C1..C14 (us)
 RCOU  TimeUS, C1..C4 (us, motor outputs)
 WENC  TimeUS, Dist0 (m rolled), Qual0 (%), Cnt (encoder counts), RRate (cage
       rotation rate relative to the body, deg/s), Spd (ground speed, m/s)
@@ -34,13 +32,45 @@ BARO  TimeUS, I, Alt (m), Press (Pa), Temp (degC), CRt (m/s)
 GPS   ArduPilot layout: GMS (ms of week), GWk, HDop*100, Lat/Lng (deg*1e7),
       Alt (cm), Spd (m/s), GCrs (deg), VZ (m/s), Yaw (deg), U
 ARM   TimeUS, ArmState, ArmChecks, Forced, Method
-ERR   TimeUS, Subsys, ECode      (failsafes, as ArduPilot LogErrorSubsystem)
-EV    TimeUS, Id                 (events, as ArduPilot LogEvent)
+ERR   TimeUS, Subsys, ECode      (failsafe start 1 and clear 0, Subsys as ArduPilot's
+                                  LogErrorSubsystem: see :class:`ErrorSubsystem`)
+EV    TimeUS, Id                 (events, as ArduPilot LogEvent: see :class:`LogEvent`)
+HYB   TimeUS, State, Prev        (each change of the flight <-> rolling transition's
+                                  state: ``transition.HybridState`` numbers)
+
+GPS is declared for ground tools that expect its layout; the vehicle does
+not write it (its GPS gives no week time).
 """
 
 from __future__ import annotations
 
+import enum
+
 from hytaq_fw.logger import LogMessage
+
+
+class ErrorSubsystem(enum.IntEnum):
+    """ERR.Subsys (ArduPilot's LogErrorSubsystem numbers)."""
+
+    FAILSAFE_RADIO = 5
+    FAILSAFE_BATT = 6
+    FAILSAFE_GCS = 8
+
+
+class ErrorCode(enum.IntEnum):
+    """ERR.ECode of a failsafe (ArduPilot's LogErrorCode)."""
+
+    FAILSAFE_RESOLVED = 0
+    FAILSAFE_OCCURRED = 1
+
+
+class LogEvent(enum.IntEnum):
+    """EV.Id (ArduPilot's LogEvent numbers)."""
+
+    ARMED = 10
+    DISARMED = 11
+    LAND_COMPLETE = 18
+    NOT_LANDED = 28
 
 _PID = ("QfffffffffB", "TimeUS,Tar,Act,Err,P,I,D,FF,Dmod,SRate,Limit",
         "s----------", "F----------")
@@ -49,12 +79,6 @@ _TABLE = (
     ("MODE", "QMBB", "TimeUS,Mode,ModeNum,Rsn", "s---", "F---"),
     ("ATT", "Qffffff", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw",
      "sddddhh", "F000000"),
-    ("RATE", "Qffffffffffff", "TimeUS,RDes,R,ROut,PDes,P,POut,YDes,Y,YOut,ADes,A,AOut",
-     "skk-kk-kk-oo-", "F000000000000"),
-    ("PIDR", *_PID),
-    ("PIDP", *_PID),
-    ("PIDY", *_PID),
-    ("PIDA", *_PID),
     ("PIDS", *_PID),
     ("PIDT", *_PID),
     ("CTUN", "Qffffffff", "TimeUS,ThI,ThO,ThH,DAlt,Alt,BAlt,DCRt,CRt",
@@ -64,7 +88,6 @@ _TABLE = (
     ("PWR", "Qfff", "TimeUS,Pwr,Enrg,Dist", "sWXm", "F000"),
     ("RCIN", "QHHHHHHHHHHHHHH", "TimeUS,C1,C2,C3,C4,C5,C6,C7,C8,C9,C10,C11,C12,C13,C14",
      "sYYYYYYYYYYYYYY", "F--------------"),
-    ("RCI2", "QHHH", "TimeUS,C15,C16,OMask", "sYY-", "F---"),
     ("RCOU", "QHHHH", "TimeUS,C1,C2,C3,C4", "sYYYY", "F----"),
     ("WENC", "QfBiff", "TimeUS,Dist0,Qual0,Cnt,RRate,Spd", "sm%-kn", "F00-00"),
     ("PM", "QHHHIHII", "TimeUS,LR,NLon,NL,MaxT,Load,Slip,Ovr", "sz--s%--", "F0--FA--"),
@@ -78,6 +101,7 @@ _TABLE = (
     ("ARM", "QBIBB", "TimeUS,ArmState,ArmChecks,Forced,Method", "s----", "F----"),
     ("ERR", "QBB", "TimeUS,Subsys,ECode", "s--", "F--"),
     ("EV", "QB", "TimeUS,Id", "s-", "F-"),
+    ("HYB", "QBB", "TimeUS,State,Prev", "s--", "F--"),
 )
 
 VEHICLE_MESSAGES: tuple[LogMessage, ...] = tuple(LogMessage.from_strings(*row) for row in _TABLE)

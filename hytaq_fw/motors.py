@@ -14,7 +14,10 @@ carries the pitch-hold moment: it is the paper's f1, the front pair its f2
 
 from __future__ import annotations
 
+import enum
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 from .params import ParamType, param
 
@@ -30,10 +33,60 @@ PARAMS = [
 ]
 
 
+class OutputKind(enum.IntEnum):
+    """What a :class:`MotorCommand` holds."""
+
+    OFF = 0  # disarmed: every motor at MOT_PWM_MIN
+    BODY = 1  # total thrust and body moments (flight)
+    PAIRS = 2  # the two pairs' thrusts and splits (rolling)
+
+
+@dataclass(slots=True)
+class MotorCommand:
+    """This loop's command to the motors, set by the mode and mixed once by ``motors_output``.
+
+    ``thrust_n`` is the total thrust asked for in every kind (the land
+    detector and CTUN read it).
+    """
+
+    kind: OutputKind = OutputKind.OFF
+    thrust_n: float = 0.0
+    roll_nm: float = 0.0
+    pitch_nm: float = 0.0
+    yaw_nm: float = 0.0
+    front_n: float = 0.0
+    rear_n: float = 0.0
+    front_split_n: float = 0.0
+    rear_split_n: float = 0.0
+
+    def off(self) -> None:
+        """Motors stopped."""
+        self.kind = OutputKind.OFF
+        self.thrust_n = 0.0
+
+    def body(self, thrust_n: float, roll_nm: float, pitch_nm: float, yaw_nm: float) -> None:
+        """Thrust (N) and body moments (N·m, FRD)."""
+        self.kind = OutputKind.BODY
+        self.thrust_n = thrust_n
+        self.roll_nm = roll_nm
+        self.pitch_nm = pitch_nm
+        self.yaw_nm = yaw_nm
+
+    def pairs(self, thrust_n: float, front_n: float, rear_n: float, front_split_n: float,
+              rear_split_n: float) -> None:
+        """The pairs' thrusts and splits (N), as :meth:`Mixer.output_pairs` takes them."""
+        self.kind = OutputKind.PAIRS
+        self.thrust_n = thrust_n
+        self.front_n = front_n
+        self.rear_n = rear_n
+        self.front_split_n = front_split_n
+        self.rear_split_n = rear_split_n
+
+
 class ThrustCurve:
     """Thrust (N) <-> PWM (us) of one motor, MOT_THST_EXPO shaped like ArduPilot's."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float]) -> None:
         self._values = values
 
     def pwm_for_thrust(self, thrust_n: float) -> int:
@@ -42,7 +95,7 @@ class ThrustCurve:
         self.fill_pwm((thrust_n,), pwm)
         return pwm[0]
 
-    def fill_pwm(self, thrusts_n, pwm_us: list[int]) -> None:
+    def fill_pwm(self, thrusts_n: Sequence[float], pwm_us: list[int]) -> None:
         """``pwm_us[i]`` for each ``thrusts_n[i]``: the inverse of the expo curve."""
         v = self._values
         pwm_min, pwm_max = v["MOT_PWM_MIN"], v["MOT_PWM_MAX"]
@@ -70,13 +123,21 @@ class ThrustCurve:
 class Mixer:
     """Turns thrust and moments into four PWM outputs."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float]) -> None:
         self._values = values
         self.curve = ThrustCurve(values)
         self.motor_thrust_n = [0.0, 0.0, 0.0, 0.0]
         self.pwm_us = [1000, 1000, 1000, 1000]
         self.limited = False
         self.pairs_limited = False
+
+    def output_command(self, cmd: MotorCommand) -> list[int]:
+        """Mix one loop's command into ``pwm_us`` (the vehicle's single motor-output step)."""
+        if cmd.kind is OutputKind.BODY:
+            return self.output(cmd.thrust_n, cmd.roll_nm, cmd.pitch_nm, cmd.yaw_nm)
+        if cmd.kind is OutputKind.PAIRS:
+            return self.output_pairs(cmd.front_n, cmd.rear_n, cmd.front_split_n, cmd.rear_split_n)
+        return self.output_disarmed()
 
     def max_total_thrust_n(self) -> float:
         """All four motors at full throttle (N)."""

@@ -17,7 +17,6 @@ from .hal import BaroSample, GpsSample, WheelEncoderSample
 from .params import ParamType, param
 
 PARAMS = [
-    param("WENC_TYPE", ParamType.INT8, 1, 0, 1, "", "Cage wheel encoder present", ((0, "None"), (1, "Quadrature"))),
     param("WENC_CPR", ParamType.INT16, 1024, 1, 32767, "counts", "Encoder counts per cage revolution"),
     param("WENC_RADIUS", ParamType.REAL32, 0.162, 0.01, 1.0, "m", "Cage radius"),
     param("WENC_SPD_FLT", ParamType.REAL32, 8.0, 0.5, 50.0, "Hz", "Low-pass filter of the encoder speed"),
@@ -25,7 +24,6 @@ PARAMS = [
 ]
 
 EARTH_RADIUS_M = 6378137.0
-GRAVITY_MPS2 = 9.80665
 
 
 def pressure_altitude_m(pressure_pa: float, ground_pressure_pa: float, ground_temp_c: float) -> float:
@@ -82,10 +80,6 @@ class WheelOdometry:
         self.accel_mps2 = 0.0
         self.count = 0
 
-    def reset(self) -> None:
-        """Forget the last sample (after a reboot or an encoder glitch)."""
-        self._last_count = None
-
     def update(self, enc: WheelEncoderSample, body_rate_y_radps: float) -> None:
         """New encoder sample plus the gyro's body y rate."""
         self.count = enc.count
@@ -117,6 +111,11 @@ class Position:
         self.pn_m = self.pe_m = 0.0
         self.vn_mps = self.ve_mps = self.vd_mps = 0.0
         self._fix_time_us = -1
+
+    def set_home_here(self, gps: GpsSample) -> None:
+        """Home where the GPS says the vehicle is (at arming), when it has a 3D fix."""
+        if gps.fix_type >= 3:
+            self.set_home(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
 
     def set_home(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> None:
         """Home, the origin of local positions."""

@@ -130,6 +130,8 @@ class ParamDef:
     units: str
     description: str
     values: tuple[tuple[int, str], ...] = ()
+    #: A change takes effect only after a reboot (the vehicle says so when it is set).
+    reboot_required: bool = False
 
     def __post_init__(self) -> None:
         name = self.name
@@ -238,6 +240,8 @@ def param(
     units: str,
     description: str,
     values: Iterable[tuple[int, str]] = (),
+    *,
+    reboot_required: bool = False,
 ) -> ParamDef:
     """Declare a parameter; raises `ParamError` for an invalid declaration.
 
@@ -250,8 +254,10 @@ def param(
     units : unit symbol as ArduPilot's @Units ("m/s", "Hz", "PWM"), or "".
     description : one line saying what it does.
     values : enum labels, ``[(0, "Disabled"), (1, "Enabled")]``.
+    reboot_required : a change takes effect only after a reboot.
     """
-    return ParamDef(name, ptype, default, lo, hi, units, description, tuple(values))
+    return ParamDef(name, ptype, default, lo, hi, units, description, tuple(values),
+                    reboot_required)
 
 
 class ParamTable:

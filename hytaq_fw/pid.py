@@ -9,6 +9,44 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
+
+from .params import ParamDef, ParamType, param
+
+
+class PidTerm(NamedTuple):
+    """The declaration of one gain of a PID group: default, range, units, description.
+
+    Without a description, :func:`pid_params` writes "<loop> P gain" and the like.
+    """
+
+    default: float
+    minimum: float
+    maximum: float
+    units: str
+    description: str = ""
+
+
+_TERM_TEXT = (("P", "P gain"), ("I", "I gain"), ("D", "D gain"), ("FF", "feed-forward"),
+              ("IMAX", "integrator limit"), ("FLTE", "error filter"), ("FLTD", "derivative filter"))
+
+
+def pid_params(prefix: str, loop: str, *, p: PidTerm, i: PidTerm, d: PidTerm, imax: PidTerm,
+               ff: PidTerm | None = None, flte: PidTerm | None = None,
+               fltd: PidTerm | None = None) -> list[ParamDef]:
+    """The REAL32 parameters a :class:`Pid` of ``prefix`` reads, in the order P, I, D, FF, IMAX, FLTE, FLTD.
+
+    ``loop`` names the loop in the default descriptions ("Rolling speed
+    loop" gives "Rolling speed loop P gain").
+    """
+    terms = dict(zip(("P", "I", "D", "FF", "IMAX", "FLTE", "FLTD"), (p, i, d, ff, imax, flte, fltd)))
+    defs = []
+    for key, text in _TERM_TEXT:
+        term = terms[key]
+        if term is not None:
+            defs.append(param(prefix + key, ParamType.REAL32, term.default, term.minimum, term.maximum,
+                              term.units, term.description or f"{loop} {text}"))
+    return defs
 
 
 def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
@@ -46,7 +84,7 @@ class Pid:
         (error filter, Hz) and ``FLTD`` (derivative filter, Hz).
     """
 
-    def __init__(self, values: dict, prefix: str):
+    def __init__(self, values: dict[str, float], prefix: str) -> None:
         self._values = values
         self._keys = tuple(prefix + k for k in ("P", "I", "D", "FF", "IMAX", "FLTE", "FLTD"))
         self.integrator = 0.0

@@ -9,6 +9,7 @@ refresh. Everything is timed in the firmware's clock (simulated time).
 from __future__ import annotations
 
 from .hal import RcInputSample
+from .modes import ALL_MODES, switch_label
 from .params import ParamType, param
 
 NUM_CHANNELS = 16
@@ -18,7 +19,7 @@ STICK_DEADZONE_US = 20
 FLTMODE_BANDS_US = (1230, 1360, 1490, 1620, 1749)
 _NO_SIGNAL = [0] * NUM_CHANNELS
 
-_MODE_VALUES = ((0, "Stabilize"), (2, "AltHold"), (9, "Land"), (17, "Brake"), (40, "Rolling"))
+_MODE_VALUES = tuple((int(cls.number), switch_label(cls.number)) for cls in ALL_MODES)
 
 
 def _channel_params() -> list:

@@ -24,11 +24,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .motors import Mixer, pair_thrusts_for_rolling
-from .params import ParamType, param
-from .pid import Pid
+from .constants import GRAVITY_MPS2
+from .motors import pair_thrusts_for_rolling
+from .params import ParamDef, ParamType, param
+from .pid import Pid, PidTerm, pid_params
 
-GRAVITY_MPS2 = 9.80665
 #: Largest share of the weight the rolling thrust may carry (the cage stays down).
 _LIFT_MARGIN = 0.6
 #: Deceleration asked for per m/s of speed above the target when planning the pitch (1/s).
@@ -42,27 +42,27 @@ _CLOSING_ACCEL_MPS2 = 0.1
 #: Below this target speed the feed-forward fades out (m/s).
 _FF_FADE_SPEED_MPS = 0.5
 
-PARAMS = [
-    param("GRND_SPD_P", ParamType.REAL32, 0.6, 0.0, 10.0, "N/(m/s)", "Rolling speed loop P gain"),
-    param("GRND_SPD_I", ParamType.REAL32, 0.4, 0.0, 10.0, "N/m", "Rolling speed loop I gain"),
-    param("GRND_SPD_D", ParamType.REAL32, 0.0, 0.0, 5.0, "N/(m/s^2)", "Rolling speed loop D gain"),
-    param("GRND_SPD_FF", ParamType.REAL32, 1.0, 0.0, 2.0, "", "Scale of the steady-rolling thrust feed-forward (eq. 34)"),
-    param("GRND_SPD_IMAX", ParamType.REAL32, 1.0, 0.0, 10.0, "N", "Rolling speed loop integrator limit"),
+PARAMS: list[ParamDef] = [
+    *pid_params("GRND_SPD_", "Rolling speed loop",
+                p=PidTerm(0.6, 0.0, 10.0, "N/(m/s)"), i=PidTerm(0.4, 0.0, 10.0, "N/m"),
+                d=PidTerm(0.0, 0.0, 5.0, "N/(m/s^2)"),
+                ff=PidTerm(1.0, 0.0, 2.0, "", "Scale of the steady-rolling thrust feed-forward (eq. 34)"),
+                imax=PidTerm(1.0, 0.0, 10.0, "N")),
     param("GRND_SPD_MAX", ParamType.REAL32, 6.0, 0.5, 15.0, "m/s", "Rolling speed at full throttle"),
     param("GRND_ACCEL_MAX", ParamType.REAL32, 1.0, 0.1, 10.0, "m/s^2", "Rolling speed target slew limit"),
     param("GRND_PITCH", ParamType.REAL32, 90.0, 0.0, 95.0, "deg", "Rolling pitch (paper's theta: 0 level, 90 rotor plane vertical)"),
-    param("GRND_PIT_P", ParamType.REAL32, 0.12, 0.0, 5.0, "N.m/rad", "Rolling pitch loop P gain"),
-    param("GRND_PIT_I", ParamType.REAL32, 0.05, 0.0, 5.0, "N.m/(rad.s)", "Rolling pitch loop I gain"),
-    param("GRND_PIT_D", ParamType.REAL32, 0.02, 0.0, 1.0, "N.m/(rad/s)", "Rolling pitch loop D gain (on the gyro rate)"),
-    param("GRND_PIT_IMAX", ParamType.REAL32, 0.05, 0.0, 1.0, "N.m", "Rolling pitch loop integrator limit"),
+    *pid_params("GRND_PIT_", "Rolling pitch loop",
+                p=PidTerm(0.12, 0.0, 5.0, "N.m/rad"), i=PidTerm(0.05, 0.0, 5.0, "N.m/(rad.s)"),
+                d=PidTerm(0.02, 0.0, 1.0, "N.m/(rad/s)", "Rolling pitch loop D gain (on the gyro rate)"),
+                imax=PidTerm(0.05, 0.0, 1.0, "N.m")),
     param("GRND_PIT_RATE", ParamType.REAL32, 60.0, 5.0, 360.0, "deg/s", "Slew limit of the rolling pitch target"),
     param("GRND_F2_MIN", ParamType.REAL32, 0.02, 0.0, 1.0, "N", "Thrust the lower pair keeps in reserve when the pitch target is planned"),
     param("GRND_TURN_MAX", ParamType.REAL32, 90.0, 5.0, 360.0, "deg/s", "Turn rate at full yaw stick while rolling"),
-    param("GRND_TRN_P", ParamType.REAL32, 0.02, 0.0, 2.0, "N.m/(rad/s)", "Rolling turn-rate loop P gain"),
-    param("GRND_TRN_I", ParamType.REAL32, 0.04, 0.0, 2.0, "N.m/rad", "Rolling turn-rate loop I gain"),
-    param("GRND_TRN_D", ParamType.REAL32, 0.0, 0.0, 1.0, "N.m/(rad/s^2)", "Rolling turn-rate loop D gain"),
-    param("GRND_TRN_FF", ParamType.REAL32, 0.01, 0.0, 2.0, "N.m/(rad/s)", "Rolling turn-rate feed-forward"),
-    param("GRND_TRN_IMAX", ParamType.REAL32, 0.05, 0.0, 1.0, "N.m", "Rolling turn-rate loop integrator limit"),
+    *pid_params("GRND_TRN_", "Rolling turn-rate loop",
+                p=PidTerm(0.02, 0.0, 2.0, "N.m/(rad/s)"), i=PidTerm(0.04, 0.0, 2.0, "N.m/rad"),
+                d=PidTerm(0.0, 0.0, 1.0, "N.m/(rad/s^2)"),
+                ff=PidTerm(0.01, 0.0, 2.0, "N.m/(rad/s)", "Rolling turn-rate feed-forward"),
+                imax=PidTerm(0.05, 0.0, 1.0, "N.m")),
     param("GRND_MASS", ParamType.REAL32, 0.663, 0.1, 5.0, "kg", "Vehicle mass with the cage (M), for the feed-forwards"),
     param("GRND_BODY_MASS", ParamType.REAL32, 0.53, 0.1, 5.0, "kg", "Quadrotor mass without the cage (m_B)"),
     param("GRND_COM_OFS", ParamType.REAL32, 0.014, 0.0, 0.2, "m", "Distance of the quadrotor's centre of mass below the hinge (d)"),
@@ -73,7 +73,11 @@ PARAMS = [
 
 @dataclass(slots=True)
 class RollingOutput:
-    """One step's commands (the GRND log message and PID_TUNING)."""
+    """One step's commands (the GRND log message, PID_TUNING and the motor command).
+
+    ``f1_n`` is the rear (upper) pair, ``f2_n`` the front (lower) pair, as
+    commanded; ``rear_split_n`` is the upper pair's left/right split that turns.
+    """
 
     target_speed_mps: float = 0.0
     speed_mps: float = 0.0
@@ -83,15 +87,15 @@ class RollingOutput:
     theta_moment_nm: float = 0.0
     f1_n: float = 0.0
     f2_n: float = 0.0
+    rear_split_n: float = 0.0
     target_turn_radps: float = 0.0
 
 
 class RollingController:
     """Computes the pair thrusts that roll at a speed and pitch."""
 
-    def __init__(self, values: dict, mixer: Mixer):
+    def __init__(self, values: dict[str, float]) -> None:
         self._values = values
-        self._mixer = mixer
         self.speed_pid = Pid(values, "GRND_SPD_")
         self.pitch_pid = Pid(values, "GRND_PIT_")
         self.turn_pid = Pid(values, "GRND_TRN_")
@@ -157,11 +161,12 @@ class RollingController:
 
     def update(self, target_speed_mps: float, target_turn_radps: float, pitch_ceiling_rad: float,
                speed_mps: float, accel_mps2: float, theta_rad: float, theta_rate_radps: float,
-               turn_rate_radps: float, dt_s: float) -> RollingOutput:
-        """One control step; writes the motors through the mixer.
+               turn_rate_radps: float, dt_s: float, pairs_limited: bool) -> RollingOutput:
+        """One control step; the pair thrusts for the motor command.
 
         ``accel_mps2`` is the measured rolling acceleration: while the
         vehicle already closes on the target speed, the integrator waits.
+        ``pairs_limited`` says whether the mixer cut the last pair command.
         """
         v = self._values
         # Speed target slewed like ArduRover's acceleration limit.
@@ -203,7 +208,7 @@ class RollingController:
         # an acceleration that the pitch, not the thrust, is limiting).
         error = speed_target - speed_mps
         closing = (error > 0.0 and accel_mps2 > _CLOSING_ACCEL_MPS2) or (error < 0.0 and accel_mps2 < -_CLOSING_ACCEL_MPS2)
-        limited = self._mixer.pairs_limited or self._thrust_raised or closing
+        limited = pairs_limited or self._thrust_raised or closing
         thrust = self.speed_pid.update(speed_target, speed_mps, dt_s, ff_input=0.0, limit=limited) + feed_forward
         if thrust < 0.0:
             thrust = 0.0
@@ -229,8 +234,6 @@ class RollingController:
         k_q = v["MOT_YAW_TORQUE"]
         lever = 2.0 * (arm * s + k_q * c)
         rear_split = turn / lever if lever > 1e-6 else 0.0
-        # Rear pair (motors 2+4) is f1, front pair (1+3) is f2.
-        self._mixer.output_pairs(front_n=f2, rear_n=f1, front_split_n=0.0, rear_split_n=rear_split)
         out = self.out
         out.target_speed_mps = speed_target
         out.speed_mps = speed_mps
@@ -238,7 +241,8 @@ class RollingController:
         out.theta_rad = theta_rad
         out.thrust_n = thrust
         out.theta_moment_nm = moment
-        out.f1_n = self._mixer.rear_pair_n
-        out.f2_n = self._mixer.front_pair_n
+        out.f1_n = f1
+        out.f2_n = f2
+        out.rear_split_n = rear_split
         out.target_turn_radps = target_turn_radps
         return out

@@ -16,8 +16,17 @@ what the vehicle does.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
+
+from .enums import Severity
+from .params import ParamDef, ParamType, param
+
+PARAMS: list[ParamDef] = [
+    param("SCHED_LOOP_RATE", ParamType.INT16, 100, 50, 400, "Hz", "Main loop rate (takes effect at boot)",
+          reboot_required=True),
+    param("SCHED_DEBUG", ParamType.INT8, 0, 0, 3, "", "Scheduler debug: 1 reports load and slips, 2 also per-task overruns, every 10 s; 3 also logs host timing in PM (breaks log determinism)"),
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +88,7 @@ class Scheduler:
         feed statistics (never control), but they differ from run to run.
     """
 
-    def __init__(self, tasks: list[Task], loop_rate_hz: int, measure_host_time: bool = True):
+    def __init__(self, tasks: list[Task], loop_rate_hz: int, measure_host_time: bool = True) -> None:
         self.loop_rate_hz = loop_rate_hz
         self.loop_period_us = 1_000_000 // loop_rate_hz
         self.measure_host_time = measure_host_time
@@ -96,11 +105,6 @@ class Scheduler:
         if rate_hz <= 0 or rate_hz >= self.loop_rate_hz:
             return self.loop_period_us
         return int(round(1_000_000 / rate_hz))
-
-    @property
-    def tasks(self) -> list[Task]:
-        """The table in run order."""
-        return [slot.task for slot in self._slots]
 
     def tick(self, now_us: int) -> None:
         """Run every task that is due at ``now_us`` (simulated microseconds)."""
@@ -159,3 +163,49 @@ class Scheduler:
         self._max_loop_us = 0.0
         self._busy_us = 0.0
         return period
+
+
+class LoadReport:
+    """Once a second: the load figure, the SCHED_DEBUG texts every 10 s, and the PM log message.
+
+    Parameters
+    ----------
+    scheduler: the scheduler whose period figures are taken.
+    values: the parameter values (SCHED_DEBUG, read live).
+    time_us: the firmware's clock.
+    send_text: STATUSTEXT out (severity, text).
+    log_pm: writes PM (stats, host_timing), or None without a log.
+    """
+
+    def __init__(self, scheduler: Scheduler, values: dict[str, float], time_us: Callable[[], int],
+                 send_text: Callable[[int, str], None],
+                 log_pm: Callable[[PeriodStats, bool], None] | None) -> None:
+        self._scheduler = scheduler
+        self._values = values
+        self._time_us = time_us
+        self._send_text = send_text
+        self._log_pm = log_pm
+        #: The last period's main-loop load (%): host CPU time per loop period.
+        self.load_pct = 0.0
+
+    def run(self) -> None:
+        """The 1 Hz task."""
+        scheduler = self._scheduler
+        tasks = scheduler.task_stats()
+        stats = scheduler.take_period_stats()
+        if stats.loops == 0:
+            return  # the first tick after boot: no period to report yet
+        self.load_pct = stats.load_pct
+        debug = int(self._values["SCHED_DEBUG"])
+        say = self._send_text
+        if debug and self._time_us() % 10_000_000 < 1_000_000:
+            say(Severity.DEBUG, f"Sched: load {stats.load_pct:.1f}% max {stats.max_loop_us:.0f}us "
+                                f"long {stats.long_loops} slips {stats.slips} ovr {stats.overruns}")
+            if debug >= 2:
+                for name, ts in tasks.items():
+                    if ts.overruns or ts.slips:
+                        say(Severity.DEBUG, f"Sched: {name} over budget {ts.overruns}x, "
+                                            f"slipped {ts.slips}x, mean {ts.total_us / max(ts.runs, 1):.0f}us "
+                                            f"max {ts.max_us:.0f}us")
+        if self._log_pm is not None:
+            self._log_pm(stats, debug >= 3)

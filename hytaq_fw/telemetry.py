@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 class Telemetry:
     """What MAVLink messages report, from the estimators and outputs."""
 
-    def __init__(self, copter: "Copter"):
+    def __init__(self, copter: Copter) -> None:
         self._c = copter
 
     # attitude (aviation angles; rolling at 90 deg shows pitch -pi/2)
@@ -100,7 +100,7 @@ class Telemetry:
     @property
     def groundspeed_mps(self) -> float:
         c = self._c
-        if c.landed or c.rolling_config:
+        if c.transition.on_ground:
             return abs(c.odometry.speed_mps)
         return math.hypot(c.position.vn_mps, c.position.ve_mps)
 
@@ -115,7 +115,7 @@ class Telemetry:
     @property
     def throttle_pct(self) -> int:
         c = self._c
-        return int(round(100.0 * min(1.0, c.thrust_cmd_n / c.mixer.max_total_thrust_n())))
+        return int(round(100.0 * min(1.0, c.motor_cmd.thrust_n / c.mixer.max_total_thrust_n())))
 
     # sensors
     @property
@@ -213,7 +213,6 @@ class Telemetry:
     @property
     def wheel_distance_m(self) -> float:
         return self._c.odometry.distance_m
-
 
     @property
     def pid_speed(self) -> tuple[float, float, float, float, float, float]:

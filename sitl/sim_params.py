@@ -9,7 +9,8 @@ from __future__ import annotations
 from hytaq_fw.params import ParamType, param
 
 SIM_PARAMS = [
-    param("SIM_RATE_HZ", ParamType.INT16, 400, 50, 4000, "Hz", "Physics rate (an integer multiple of SCHED_LOOP_RATE; takes effect at start)"),
+    param("SIM_RATE_HZ", ParamType.INT16, 400, 50, 4000, "Hz", "Physics rate (an integer multiple of SCHED_LOOP_RATE; takes effect at start)",
+          reboot_required=True),
     param("SIM_RC_FAIL", ParamType.INT8, 0, 0, 1, "", "Simulated RC receiver failure", ((0, "Receiver OK"), (1, "No signal"))),
     param("SIM_CRR", ParamType.REAL32, 0.015, 0.0, 0.5, "", "Rolling-resistance coefficient of the ground"),
     param("SIM_WIND_SPD", ParamType.REAL32, 0.0, 0.0, 40.0, "m/s", "Steady wind speed"),

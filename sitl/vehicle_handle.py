@@ -36,10 +36,12 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.modes import MODE_NAMES
+
 M = mavlink
 
-#: Mode numbers of this vehicle (HEARTBEAT custom_mode, SPEC section 6).
-MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "LAND": 9, "BRAKE": 17, "ROLLING": 40}
+#: Mode numbers of this vehicle (HEARTBEAT custom_mode, SPEC section 6), from the firmware's table.
+MODES = {name: number for number, name in MODE_NAMES.items()}
 MODE_NAMES = {number: name for name, number in MODES.items()}
 #: Other ArduCopter mode names, so a test can ask for one and see it refused.
 COPTER_MODES = {name: number for number, name in mavutil.mode_mapping_acm.items()} | MODES

@@ -18,11 +18,12 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs import GCS, gcs_param_defs
+from hytaq_fw.modes import MODE_NAMES
 from hytaq_fw.params import ParamTable, ParamType, param
 from sitl.endpoints import open_endpoint
 
 M = mavlink
-MODES = {0: "STABILIZE", 2: "ALT_HOLD", 9: "LAND", 17: "BRAKE", 40: "ROLLING"}
+MODES = dict(MODE_NAMES)
 VEHICLE_DEFS = [
     param("GRND_SPD_P", ParamType.REAL32, 0.2, 0.0, 10.0, "", "Rolling speed P gain"),
     param("FLTMODE1", ParamType.INT8, 0, 0, 40, "", "Flight mode 1"),

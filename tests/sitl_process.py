@@ -24,13 +24,14 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.modes import MODE_NAMES
 from sitl.vehicle_handle import SitlProcess
 
 M = mavlink
 HYTAQ_SITL = Path(sys.executable).with_name("hytaq-sitl")
 GCS_SYSID = 255
 GCS_COMPID = M.MAV_COMP_ID_MISSIONPLANNER
-MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "LAND": 9, "BRAKE": 17, "ROLLING": 40}
+MODES = {name: number for number, name in MODE_NAMES.items()}
 # Messages whose time_usec is the vehicle's time since boot.
 _USEC_CLOCKED = {"RAW_IMU", "GPS_RAW_INT", "SERVO_OUTPUT_RAW", "WHEEL_DISTANCE"}
 STATUSTEXT_LEN = 50

@@ -16,13 +16,14 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import Channel
+from hytaq_fw.modes import ModeNumber
 
 if TYPE_CHECKING:
     from hytaq_fw.gcs.gcs import GCS
 
 M = mavlink
 ARM_FORCE_MAGIC = 21196
-LAND_MODE = 9
+LAND_MODE = int(ModeNumber.LAND)
 
 
 @dataclass(slots=True)

@@ -17,6 +17,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import Channel
+from hytaq_fw.modes import guided_flag
 from hytaq_fw.params import ParamDef, ParamType, param
 
 M = mavlink
@@ -46,7 +47,7 @@ def _clamp_int16(value: float) -> int:
 def send_heartbeat(ch: Channel, v: Any, now_us: int) -> None:
     base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
             | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
-    if v.mode_number == 17:  # BRAKE holds position, as ArduCopter flags it
+    if guided_flag(v.mode_number):  # modes that hold or go to a position, as ArduCopter flags them
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if v.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED

@@ -15,18 +15,19 @@ class AltHold(Mode):
     def enter(self) -> None:
         c = self.copter
         c.altitude_ctrl.reset(c.altitude.alt_m)
+        super().enter()
 
     def run(self, dt_s: float) -> None:
         c = self.copter
         if not self.flight_ready(dt_s):
             return
-        climb = c.pilot_climb_rate()
-        if c.landed and climb <= 0.0:
-            c.motors_idle()
+        climb = self.pilot_climb_rate()
+        if c.transition.on_ground and climb <= 0.0:
+            self.motors_idle()
             c.altitude_ctrl.reset(c.altitude.alt_m)
             return
-        roll, pitch = c.pilot_lean_targets()
-        c.hold_altitude(climb, roll, pitch, c.pilot_yaw_rate(), dt_s)
+        roll, pitch = self.pilot_lean_targets()
+        self.hold_altitude(climb, roll, pitch, self.pilot_yaw_rate(), dt_s)
 
     def throttle_low_for_arming(self, throttle: float) -> bool:
         return throttle <= 0.55

@@ -8,12 +8,15 @@ from .base import Mode, ModeNumber
 class Stabilize(Mode):
     number = ModeNumber.STABILIZE
 
+    def has_manual_throttle(self) -> bool:
+        return True
+
     def run(self, dt_s: float) -> None:
         c = self.copter
         if not self.flight_ready(dt_s):
             return
-        if c.landed and c.rc.throttle <= 0.02:
-            c.motors_idle()
+        if c.transition.on_ground and c.rc.throttle <= 0.02:
+            self.motors_idle()
             return
-        roll, pitch = c.pilot_lean_targets()
-        c.fly(roll, pitch, c.pilot_yaw_rate(), c.pilot_thrust() * c.attitude.angle_boost(), dt_s)
+        roll, pitch = self.pilot_lean_targets()
+        self.fly(roll, pitch, self.pilot_yaw_rate(), self.pilot_thrust() * c.attitude.angle_boost(), dt_s)
