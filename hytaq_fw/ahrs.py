@@ -32,7 +32,7 @@ _MAX_BIAS_RADPS = math.radians(5.0)
 class Ahrs:
     """Attitude estimator fed with IMU and compass samples each loop."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self.qw, self.qx, self.qy, self.qz = 1.0, 0.0, 0.0, 0.0
         self.bias_x = self.bias_y = self.bias_z = 0.0
@@ -69,7 +69,8 @@ class Ahrs:
         self.qz = cr * cp * sy - sr * sp * cy
         self._refresh()
 
-    def _field_heading_error(self, field, earth_field_ned) -> float:
+    def _field_heading_error(self, field: tuple[float, float, float],
+                             earth_field_ned: tuple[float, float, float]) -> float:
         """Angle (rad, about world down) that takes the measured field to the earth's."""
         r = self.r
         fx, fy, fz = field

@@ -30,7 +30,7 @@ PARAMS: list[ParamDef] = [
 class AltitudeController:
     """Holds an altitude (m, up from the boot point) or a climb rate."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self.vel_pid = Pid(values, "PSC_VELZ_")
         self.target_alt_m = 0.0

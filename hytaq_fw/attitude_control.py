@@ -39,7 +39,7 @@ PARAMS: list[ParamDef] = [
 class AttitudeController:
     """Holds a roll/pitch target and a heading; returns body moments (N·m)."""
 
-    def __init__(self, values: dict, ahrs: Ahrs):
+    def __init__(self, values: dict[str, float | int], ahrs: Ahrs):
         self._values = values
         self._ahrs = ahrs
         self.roll_pid = Pid(values, "ATC_RAT_RLL_")

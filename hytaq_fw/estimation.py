@@ -23,7 +23,7 @@ class SensorReader:
     from the accelerometer, so that the AHRS does not take it for tilt.
     """
 
-    def __init__(self, hal: Hal, values: dict[str, float], ahrs: Ahrs, odometry: WheelOdometry,
+    def __init__(self, hal: Hal, values: dict[str, float | int], ahrs: Ahrs, odometry: WheelOdometry,
                  altitude: AltitudeEstimator, transition: Transition, loop_rate_hz: int) -> None:
         self._hal = hal
         self._values = values

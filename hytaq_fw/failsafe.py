@@ -77,7 +77,7 @@ class Failsafes:
             self.rc = True
             c.log_failsafe(ErrorSubsystem.FAILSAFE_RADIO, True)
             c.send_text(Severity.CRITICAL, "Radio failsafe")
-            self._act(v["FS_THR_ENABLE"], ModeReason.RADIO_FAILSAFE)
+            self._act(int(v["FS_THR_ENABLE"]), ModeReason.RADIO_FAILSAFE)
         elif not rc_failed and self.rc:
             self.rc = False
             c.log_failsafe(ErrorSubsystem.FAILSAFE_RADIO, False)
@@ -90,7 +90,7 @@ class Failsafes:
             self.gcs = True
             c.log_failsafe(ErrorSubsystem.FAILSAFE_GCS, True)
             c.send_text(Severity.CRITICAL, "GCS failsafe")
-            self._act(v["FS_GCS_ENABLE"], ModeReason.GCS_FAILSAFE)
+            self._act(int(v["FS_GCS_ENABLE"]), ModeReason.GCS_FAILSAFE)
         elif not gcs_failed and self.gcs:
             self.gcs = False
             c.log_failsafe(ErrorSubsystem.FAILSAFE_GCS, False)
@@ -121,9 +121,9 @@ class Failsafes:
         c.log_failsafe(ErrorSubsystem.FAILSAFE_BATT, True)
         v = c.params.values
         if level == BatteryLevel.CRITICAL:
-            text, action = "Battery failsafe: critical", v["BATT_FS_CRT_ACT"]
+            text, action = "Battery failsafe: critical", int(v["BATT_FS_CRT_ACT"])
         else:
-            text, action = "Battery failsafe: low", v["BATT_FS_LOW_ACT"]
+            text, action = "Battery failsafe: low", int(v["BATT_FS_LOW_ACT"])
         c.send_text(Severity.CRITICAL, f"{text} ({monitor.voltage_v:.2f} V, {monitor.consumed_mah:.0f} mAh used)")
         self._act(action, ModeReason.BATTERY_FAILSAFE)
 

@@ -86,7 +86,7 @@ class MotorCommand:
 class ThrustCurve:
     """Thrust (N) <-> PWM (us) of one motor, MOT_THST_EXPO shaped like ArduPilot's."""
 
-    def __init__(self, values: dict[str, float]) -> None:
+    def __init__(self, values: dict[str, float | int]) -> None:
         self._values = values
 
     def pwm_for_thrust(self, thrust_n: float) -> int:
@@ -98,7 +98,7 @@ class ThrustCurve:
     def fill_pwm(self, thrusts_n: Sequence[float], pwm_us: list[int]) -> None:
         """``pwm_us[i]`` for each ``thrusts_n[i]``: the inverse of the expo curve."""
         v = self._values
-        pwm_min, pwm_max = v["MOT_PWM_MIN"], v["MOT_PWM_MAX"]
+        pwm_min, pwm_max = int(v["MOT_PWM_MIN"]), int(v["MOT_PWM_MAX"])
         span = pwm_max - pwm_min
         inv_max = 1.0 / v["MOT_THST_MAX"]
         expo = v["MOT_THST_EXPO"]
@@ -123,7 +123,7 @@ class ThrustCurve:
 class Mixer:
     """Turns thrust and moments into four PWM outputs."""
 
-    def __init__(self, values: dict[str, float]) -> None:
+    def __init__(self, values: dict[str, float | int]) -> None:
         self._values = values
         self.curve = ThrustCurve(values)
         self.motor_thrust_n = [0.0, 0.0, 0.0, 0.0]
@@ -208,7 +208,7 @@ class Mixer:
 
     def output_disarmed(self) -> list[int]:
         """Motors stopped."""
-        pwm_min = self._values["MOT_PWM_MIN"]
+        pwm_min = int(self._values["MOT_PWM_MIN"])
         for i in range(4):
             self.pwm_us[i] = pwm_min
             self.motor_thrust_n[i] = 0.0

@@ -29,13 +29,13 @@ EARTH_RADIUS_M = 6378137.0
 def pressure_altitude_m(pressure_pa: float, ground_pressure_pa: float, ground_temp_c: float) -> float:
     """Altitude above the point where ``ground_pressure_pa`` was read (m)."""
     scale = (ground_temp_c + 273.15) / 0.0065
-    return scale * (1.0 - (pressure_pa / ground_pressure_pa) ** 0.190263)
+    return scale * (1.0 - float((pressure_pa / ground_pressure_pa) ** 0.190263))
 
 
 class AltitudeEstimator:
     """Height above the boot point (m, up) and climb rate (m/s, up)."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self.ground_pressure_pa = 0.0
         self.ground_temp_c = 15.0
@@ -70,7 +70,7 @@ class AltitudeEstimator:
 class WheelOdometry:
     """Rolling speed (m/s, forward) and distance (m) from the cage encoder."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self._last_count: int | None = None
         self._last_time_us = 0
@@ -129,7 +129,7 @@ class Position:
         self.lat_deg, self.lon_deg, self.alt_msl_m = gps.lat_deg, gps.lon_deg, gps.alt_msl_m
         self.vn_mps, self.ve_mps, self.vd_mps = gps.vn_mps, gps.ve_mps, gps.vd_mps
         if self.home is None:
-            self.set_home(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
+            self.home = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
         lat0, lon0, _ = self.home
         self.pn_m = math.radians(gps.lat_deg - lat0) * EARTH_RADIUS_M
         self.pe_m = math.radians(gps.lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))

@@ -84,7 +84,7 @@ class Pid:
         (error filter, Hz) and ``FLTD`` (derivative filter, Hz).
     """
 
-    def __init__(self, values: dict[str, float], prefix: str) -> None:
+    def __init__(self, values: dict[str, float | int], prefix: str) -> None:
         self._values = values
         self._keys = tuple(prefix + k for k in ("P", "I", "D", "FF", "IMAX", "FLTE", "FLTD"))
         self.integrator = 0.0

@@ -94,7 +94,7 @@ class RollingOutput:
 class RollingController:
     """Computes the pair thrusts that roll at a speed and pitch."""
 
-    def __init__(self, values: dict[str, float]) -> None:
+    def __init__(self, values: dict[str, float | int]) -> None:
         self._values = values
         self.speed_pid = Pid(values, "GRND_SPD_")
         self.pitch_pid = Pid(values, "GRND_PIT_")

@@ -36,7 +36,7 @@ class Task:
     ``rate_hz`` 0 means every loop. Lower ``priority`` numbers run first.
     """
 
-    fn: Callable[[], None]
+    fn: Callable[[], object]
     name: str
     rate_hz: float
     budget_us: int
@@ -177,7 +177,7 @@ class LoadReport:
     log_pm: writes PM (stats, host_timing), or None without a log.
     """
 
-    def __init__(self, scheduler: Scheduler, values: dict[str, float], time_us: Callable[[], int],
+    def __init__(self, scheduler: Scheduler, values: dict[str, float | int], time_us: Callable[[], int],
                  send_text: Callable[[int, str], None],
                  log_pm: Callable[[PeriodStats, bool], None] | None) -> None:
         self._scheduler = scheduler

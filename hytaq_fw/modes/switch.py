@@ -11,7 +11,7 @@ from ..rc import RcInput
 class ModeSwitch:
     """Selects FLTMODEn when the switch moves into another band (not while it stays)."""
 
-    def __init__(self, rc: RcInput, values: dict[str, float],
+    def __init__(self, rc: RcInput, values: dict[str, float | int],
                  set_mode: Callable[[int, ModeReason], object]) -> None:
         self._rc = rc
         self._values = values
