@@ -125,8 +125,6 @@ class Copter(GroundStationFacade):
         self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS])
         self._log = None if hal.log_dir is None else VehicleLog(
             self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}", frozenset(unlogged_params))
-        if self._log is not None:
-            self._log.parameters()
         self.params.add_listener(self._on_param_change)
         self.scheduler = Scheduler(self._task_table(), self.loop_rate_hz, measure_host_time=v["SCHED_DEBUG"] > 0)
         self.load_report = LoadReport(self.scheduler, v, self.time_us, self.send_text,
@@ -141,8 +139,8 @@ class Copter(GroundStationFacade):
 
     def send_banner(self) -> None:
         """The firmware version and frame, as STATUSTEXT (at boot and on a parameter download)."""
-        self.send_text(Severity.INFO, f"{FIRMWARE_NAME} {self.version_string}")
-        self.send_text(Severity.INFO, f"Frame: {FRAME_NAME}")
+        for text in (f"{FIRMWARE_NAME} {self.version_string}", f"Frame: {FRAME_NAME}"):
+            self.send_text(Severity.INFO, text)
 
     version_string = "V" + ".".join(map(str, FIRMWARE_VERSION))  # V0.1.0
 
@@ -210,10 +208,14 @@ class Copter(GroundStationFacade):
         if not isinstance(reason, ModeReason):
             reason = ModeReason.GCS_COMMAND
         mode = self._modes.get(int(number))
+        refusal = ""
         if mode is None:
-            text = f"No such mode {int(number)}"
-            self.send_text(Severity.WARNING, text)
-            return False, text
+            refusal = f"No such mode {int(number)}"
+        elif mode.requires_position() and self.hal.gps.fix_type < 3:
+            refusal = f"Mode {mode.name} requires position"
+        if mode is None or refusal:
+            self.send_text(Severity.WARNING, refusal)
+            return False, refusal
         if mode is self.mode:
             return True, f"Mode {mode.name}"
         self.mode.exit()

@@ -34,6 +34,7 @@ class VehicleLog:
         self._c = copter
         self._unlogged = unlogged
         self.logger = DataFlashLogger(log_dir, VEHICLE_MESSAGES, firmware_string)
+        self.parameters()
 
     def tasks(self) -> list[Task]:
         """The log's rows of the task table (priorities after the control and link tasks)."""
@@ -45,7 +46,7 @@ class VehicleLog:
         ]
 
     def parameters(self) -> None:
-        """Every parameter, with its default."""
+        """Every parameter, with its default (at boot)."""
         params = self._c.params
         write = self.logger.write_parm
         for name in params.names:

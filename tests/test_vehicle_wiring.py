@@ -83,3 +83,16 @@ def test_failsafes_log_err_and_arming_logs_ev(tmp_path):
     assert errs == [(ErrorSubsystem.FAILSAFE_RADIO, ErrorCode.FAILSAFE_OCCURRED),
                     (ErrorSubsystem.FAILSAFE_RADIO, ErrorCode.FAILSAFE_RESOLVED)]
     assert events == [LogEvent.ARMED, LogEvent.NOT_LANDED, LogEvent.LAND_COMPLETE, LogEvent.DISARMED]
+
+
+def test_a_mode_that_needs_a_position_is_refused_without_a_fix(tmp_path, monkeypatch):
+    run = fly(tmp_path, "0,1500,1500,1000,1500,1000\n")
+    run.advance(1.0)
+    fw = run.fw
+    brake = fw._modes[ModeNumber.BRAKE]
+    monkeypatch.setattr(brake, "requires_position", lambda: True)
+    fw.hal.gps.fix_type = 0
+    assert fw.set_mode(ModeNumber.BRAKE) == (False, "Mode BRAKE requires position")
+    assert fw.mode.name == "STABILIZE"
+    fw.hal.gps.fix_type = 3
+    assert fw.set_mode(ModeNumber.BRAKE)[0] and fw.mode is brake
