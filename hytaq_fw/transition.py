@@ -32,13 +32,18 @@ Allowed moves (``ALLOWED_MOVES``)::
     LEVELLING -> ROLLING    a ground (or "both") mode again
     ROLLING/LEVELLING/TOUCHDOWN -> ON_GROUND  disarmed
 
-        +--------------------------- disarmed / landed --------------------------+
-        v                                                                        |
-    ON_GROUND --> TAKEOFF --> FLYING --> TOUCHDOWN --> ROLLING <--> LEVELLING ----+
-        |   ^________|           ^__________|            ^              |
-        |      (idle)              (flight mode)         |              |
-        +---------------- ground mode, armed ------------+              |
-        ^---------------------- stopped and level ----------------------+
+                  +----------- idle -----------+
+                  v                            |
+        +---> ON_GROUND ---- pushing ----> TAKEOFF ---- lift-off ----> FLYING <-----------+
+        |       |   ^                                                   |   |            |
+        |       |   +----------- touchdown (land detector) -------------+   | ground     | flight
+        |       |                                                           v mode       | mode
+        |       +-- ground mode, armed --> ROLLING <------ touchdown ----- TOUCHDOWN ----+
+        |                                  |     ^
+        |                      flight mode v     | ground mode
+        +------ stopped and level ----- LEVELLING
+
+        and: disarmed -> ON_GROUND from every state; TAKEOFF -> ROLLING for a ground mode
 
 Disarming goes to ON_GROUND from every state (at once when rolling, when the
 land detector next runs otherwise, as the land detector decides "landed").

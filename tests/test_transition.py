@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -171,3 +172,9 @@ def test_air_ground_air_in_the_log_and_one_text_per_change(tmp_path):
         assert texts.count(expected) == (2 if expected.endswith(("taking off", "airborne")) else 1), expected
     assert not any(t.endswith(": stopping and levelling") for t in texts)  # said once, by the mode change
     assert run.fw.transition.state is S.ON_GROUND and not run.fw.armed
+
+
+def test_readme_lists_the_states_as_the_hyb_log_numbers_them():
+    readme = (ROOT / "README.md").read_text()
+    rows = re.findall(r"^\| (\d) \| ([A-Z_]+) \|", readme[readme.index("| HYB state |"):], re.M)
+    assert [(int(n), name) for n, name in rows] == [(int(s), s.name) for s in HybridState]
