@@ -17,7 +17,6 @@ from .hal import BaroSample, GpsSample, WheelEncoderSample
 from .params import ParamType, param
 
 PARAMS = [
-    param("WENC_TYPE", ParamType.INT8, 1, 0, 1, "", "Cage wheel encoder present", ((0, "None"), (1, "Quadrature"))),
     param("WENC_CPR", ParamType.INT16, 1024, 1, 32767, "counts", "Encoder counts per cage revolution"),
     param("WENC_RADIUS", ParamType.REAL32, 0.162, 0.01, 1.0, "m", "Cage radius"),
     param("WENC_SPD_FLT", ParamType.REAL32, 8.0, 0.5, 50.0, "Hz", "Low-pass filter of the encoder speed"),
@@ -25,19 +24,18 @@ PARAMS = [
 ]
 
 EARTH_RADIUS_M = 6378137.0
-GRAVITY_MPS2 = 9.80665
 
 
 def pressure_altitude_m(pressure_pa: float, ground_pressure_pa: float, ground_temp_c: float) -> float:
     """Altitude above the point where ``ground_pressure_pa`` was read (m)."""
     scale = (ground_temp_c + 273.15) / 0.0065
-    return scale * (1.0 - (pressure_pa / ground_pressure_pa) ** 0.190263)
+    return scale * (1.0 - float((pressure_pa / ground_pressure_pa) ** 0.190263))
 
 
 class AltitudeEstimator:
     """Height above the boot point (m, up) and climb rate (m/s, up)."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self.ground_pressure_pa = 0.0
         self.ground_temp_c = 15.0
@@ -72,7 +70,7 @@ class AltitudeEstimator:
 class WheelOdometry:
     """Rolling speed (m/s, forward) and distance (m) from the cage encoder."""
 
-    def __init__(self, values: dict):
+    def __init__(self, values: dict[str, float | int]):
         self._values = values
         self._last_count: int | None = None
         self._last_time_us = 0
@@ -81,10 +79,6 @@ class WheelOdometry:
         self.distance_m = 0.0
         self.accel_mps2 = 0.0
         self.count = 0
-
-    def reset(self) -> None:
-        """Forget the last sample (after a reboot or an encoder glitch)."""
-        self._last_count = None
 
     def update(self, enc: WheelEncoderSample, body_rate_y_radps: float) -> None:
         """New encoder sample plus the gyro's body y rate."""
@@ -118,6 +112,11 @@ class Position:
         self.vn_mps = self.ve_mps = self.vd_mps = 0.0
         self._fix_time_us = -1
 
+    def set_home_here(self, gps: GpsSample) -> None:
+        """Home where the GPS says the vehicle is (at arming), when it has a 3D fix."""
+        if gps.fix_type >= 3:
+            self.set_home(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
+
     def set_home(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> None:
         """Home, the origin of local positions."""
         self.home = (lat_deg, lon_deg, alt_msl_m)
@@ -130,7 +129,7 @@ class Position:
         self.lat_deg, self.lon_deg, self.alt_msl_m = gps.lat_deg, gps.lon_deg, gps.alt_msl_m
         self.vn_mps, self.ve_mps, self.vd_mps = gps.vn_mps, gps.ve_mps, gps.vd_mps
         if self.home is None:
-            self.set_home(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
+            self.home = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
         lat0, lon0, _ = self.home
         self.pn_m = math.radians(gps.lat_deg - lat0) * EARTH_RADIUS_M
         self.pe_m = math.radians(gps.lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
