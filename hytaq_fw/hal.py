@@ -96,13 +96,28 @@ class MotorOutputs:
 
 
 class SerialPort(Protocol):
-    """A byte stream (UART). Non-blocking: read what is there, write what fits."""
+    """A byte stream (UART). Non-blocking: read what is there, write what fits.
+
+    A port with a finite transmit buffer (a UART at a baud rate) also has
+    ``tx_space() -> int``, the bytes it can take now; read it through
+    `port_tx_space`, which gives `UNBOUNDED_TX_SPACE` for ports without one.
+    """
 
     def read(self) -> bytes:
         """All bytes received since the last call (may be empty)."""
 
     def write(self, data: bytes) -> int:
         """Queue bytes for sending; returns how many were accepted."""
+
+
+#: `port_tx_space` of a port that takes whatever it is given (a socket).
+UNBOUNDED_TX_SPACE = 1 << 30
+
+
+def port_tx_space(port: SerialPort) -> int:
+    """Bytes `port` can take now (ArduPilot's ``txspace()``)."""
+    tx_space = getattr(port, "tx_space", None)
+    return UNBOUNDED_TX_SPACE if tx_space is None else tx_space()
 
 
 class Clock(Protocol):

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import all as mavlink_all
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from hytaq_fw.hal import SerialPort
+from hytaq_fw.hal import SerialPort, port_tx_space
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
@@ -191,6 +191,10 @@ class Channel:
     def all_dialect(self) -> mavlink_all.MAVLink:
         """Encoder of the `all` dialect (build messages with its ``*_encode``)."""
         return self._mav_all
+
+    def tx_room(self) -> int:
+        """Bytes the port can still take after what this channel has buffered."""
+        return port_tx_space(self.port) - len(self._tx)
 
     def flush(self) -> None:
         """Hand the buffered frames to the port; count what it refused."""

@@ -27,6 +27,9 @@ USB_VENDOR_ID = 0x2341
 USB_PRODUCT_ID = 0x0010
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+#: Port space kept free of paced traffic (streams, parameter lists) for
+#: replies: COMMAND_ACK, PARAM_VALUE, HEARTBEAT, STATUSTEXT.
+TX_RESERVE_BYTES = 128
 _RC_RELEASE_EXT = 0xFFFE  # UINT16_MAX - 1: release channels 9-18 to the receiver
 _UINT16_MAX = 0xFFFF
 
@@ -97,6 +100,8 @@ class GCS:
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._handle_rc_override,
             M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._handle_manual_control,
             M.MAVLINK_MSG_ID_TIMESYNC: self._handle_timesync,
+            M.MAVLINK_MSG_ID_RADIO_STATUS: self._handle_radio_status,
+            M.MAVLINK_MSG_ID_RADIO: self._handle_radio_status,
             M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._handle_mission_request_list,
             M.MAVLINK_MSG_ID_MISSION_COUNT: self._handle_mission_upload,
             M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._handle_mission_clear_all,
@@ -143,11 +148,14 @@ class GCS:
             self._modes_seq = modes_seq
             self._monitor_due_us = now_us + standard_modes.MONITOR_INTERVAL_US
         for ch, schedule, plist in zip(self.channels, self._schedules, self._param_lists):
-            for msg_id in schedule.due(now_us, values):
+            # Replies are queued already; the paced traffic gets the room the port
+            # has left, less a reserve for the next replies: parameters first.
+            room = ch.tx_room() - TX_RESERVE_BYTES
+            room -= plist.service(ch, self.params, now_us, room)
+            for msg_id in schedule.due(now_us, values, room):
                 self.send_message(ch, msg_id, 0)
             if monitor_due:
                 standard_modes.send_available_modes_monitor(ch, v)
-            plist.service(ch, self.params, now_us)
             ch.flush()
 
     def send_text(self, severity: int, text: str) -> None:
@@ -330,6 +338,10 @@ class GCS:
     def _handle_timesync(self, ch: Channel, msg: Any, now_us: int) -> None:
         if msg.tc1 == 0:
             ch.send(ch.mav.timesync_encode(now_us * 1000, msg.ts1))
+
+    def _handle_radio_status(self, ch: Channel, msg: Any, now_us: int) -> None:
+        """A telemetry radio on this channel: its free buffer paces the streams (ArduPilot)."""
+        self._schedules[ch.index].radio_status(msg.txbuf)
 
     def _send_autopilot_version(self, ch: Channel) -> None:
         major, minor, patch = self.vehicle.firmware_version

@@ -2,7 +2,8 @@
 
 PARAM_REQUEST_LIST starts a paced send of the whole table on the asking
 channel (`SRn_PARAMS` bursts per second of up to `BURST` PARAM_VALUEs, like
-ArduPilot's queued parameter send on links without flow control).
+ArduPilot's queued parameter send on links without flow control; a burst
+shrinks to what the port has room for, and is never skipped).
 PARAM_REQUEST_READ answers on the asking channel, by name (index -1) or by
 index. PARAM_SET converts and range-checks through the table; a refusal
 answers PARAM_VALUE with the current value plus a STATUSTEXT, unknown names
@@ -14,10 +15,15 @@ from __future__ import annotations
 
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from hytaq_fw.gcs.channel import Channel
+from hytaq_fw.hal import UNBOUNDED_TX_SPACE
 from hytaq_fw.params import ParamError, ParamTable
 
 BURST = 5
+#: A PARAM_VALUE frame at most (MAVLink 2, unsigned).
+PARAM_VALUE_BYTES = 12 + mavlink.MAVLink_param_value_message.unpacker.size
 
 
 def param_id_text(raw: str | bytes) -> str:
@@ -40,18 +46,27 @@ class ParamListSender:
     def start(self) -> None:
         self.cursor = 0
 
-    def service(self, ch: Channel, table: ParamTable, now_us: int) -> None:
-        """Send the next burst if one is due."""
+    def service(self, ch: Channel, table: ParamTable, now_us: int,
+                room_bytes: int = UNBOUNDED_TX_SPACE) -> int:
+        """Send the next burst if one is due, as much of it as fits in `room_bytes`.
+
+        Returns the bytes queued; with no room the burst waits for the next call.
+        """
         if self.cursor is None:
-            return
+            return 0
         rate_hz = table.values[self.rate_param] or 1
         if 0 <= now_us - self.last_burst_us < 1_000_000 // rate_hz:
-            return
+            return 0
+        count = min(BURST, room_bytes // PARAM_VALUE_BYTES)
+        if count <= 0:
+            return 0
         self.last_burst_us = now_us
-        end = min(self.cursor + BURST, len(table))
-        for index in range(self.cursor, end):
+        start = self.cursor
+        end = min(start + count, len(table))
+        for index in range(start, end):
             send_param_value(ch, table, table.name_at(index))
         self.cursor = end if end < len(table) else None
+        return (end - start) * PARAM_VALUE_BYTES
 
 
 def send_param_value(ch: Channel, table: ParamTable, name: str) -> None:

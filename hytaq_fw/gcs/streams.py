@@ -7,6 +7,10 @@ vehicle's WHEEL_DISTANCE (cage encoder) in EXTRA3 as ArduRover has it.
 Rates count simulated time. `SET_MESSAGE_INTERVAL` overrides a message's
 group rate per channel; `REQUEST_DATA_STREAM` overrides a group's rate per
 channel until its `SRn_*` parameter is set again (not saved, as ArduPilot).
+On a port with a finite transmit buffer a message goes only when it fits
+(ArduPilot's payload-space check): what does not fit stays due, so a slow
+link thins the streams, low-priority groups first; a telemetry radio's
+RADIO_STATUS slows them further while its buffer is filling.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import Channel
+from hytaq_fw.hal import UNBOUNDED_TX_SPACE
 from hytaq_fw.params import ParamDef, ParamType, param
 
 M = mavlink
@@ -222,6 +227,19 @@ STREAMED_SENDERS: dict[int, SenderFn] = {
     M.MAVLINK_MSG_ID_WHEEL_DISTANCE: send_wheel_distance,
 }
 HEARTBEAT_INTERVAL_US = 1_000_000
+#: The order groups are served in when the port cannot take them all: the
+#: vehicle's state first (status and failsafes, position, attitude), raw sensors last.
+GROUP_PRIORITY = ("EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "RC_CHAN", "EXTRA3", "RAW_SENS")
+_GROUP_ORDER = tuple(next(g for g, group in enumerate(STREAM_GROUPS) if group[0] == suffix)
+                     for suffix in GROUP_PRIORITY)
+MAVLINK2_OVERHEAD_BYTES = 12
+_FRAMES_PER_SEND = {M.MAVLINK_MSG_ID_PID_TUNING: 2}
+#: The most bytes one send of each streamed message puts on the wire (unsigned MAVLink 2).
+FRAME_BYTES = {msg_id: _FRAMES_PER_SEND.get(msg_id, 1)
+               * (MAVLINK2_OVERHEAD_BYTES + M.mavlink_map[msg_id].unpacker.size)
+               for msg_id in STREAMED_SENDERS}
+# ArduPilot's stream slowdown from a radio's RADIO_STATUS txbuf (free buffer, %).
+SLOWDOWN_MAX_US = 2_000_000
 
 
 def stream_param_defs(num_channels: int) -> list[ParamDef]:
@@ -254,6 +272,9 @@ class StreamSchedule:
         # msg id -> interval (us, -1 off); HEARTBEAT is always interval-driven.
         self._intervals: dict[int, int] = {M.MAVLINK_MSG_ID_HEARTBEAT: HEARTBEAT_INTERVAL_US}
         self._msg_due_us: dict[int, int] = {M.MAVLINK_MSG_ID_HEARTBEAT: 0}
+        self.slowdown_us = 0  # added to every interval but HEARTBEAT's (RADIO_STATUS)
+        self.thinned = 0      # sends skipped because they were held back for room
+        self._held: set[int] = set()  # message ids, and -1-group, held back for room
 
     def set_group_rate(self, group: int, rate_hz: int) -> None:
         """REQUEST_DATA_STREAM: run `group` at `rate_hz` on this channel."""
@@ -290,30 +311,81 @@ class StreamSchedule:
                 return _interval_us(rate) if rate > 0 else -1
         return -1
 
-    def due(self, now_us: int, values: dict[str, float | int]) -> list[int]:
-        """Message ids to send now, advancing their schedule."""
+    def radio_status(self, txbuf_percent: int) -> None:
+        """A telemetry radio reported its free buffer space: adjust `slowdown_us`.
+
+        ArduPilot's adaptive flow control: nearly full (< 20 % free) slows
+        every stream a lot, filling (< 50 %) a little, and a nearly empty
+        buffer (> 90 %, > 95 %) speeds them back up; at most 2 s is added.
+        """
+        slow = self.slowdown_us
+        if txbuf_percent < 20 and slow < SLOWDOWN_MAX_US:
+            slow += 60_000
+        elif txbuf_percent < 50 and slow < SLOWDOWN_MAX_US:
+            slow += 20_000
+        elif txbuf_percent > 95 and slow > 200_000:
+            slow -= 40_000
+        elif txbuf_percent > 90 and slow > 0:
+            slow -= 20_000
+        self.slowdown_us = max(0, slow)
+
+    def _next_due(self, key: int, due_us: int, interval_us: int, now_us: int) -> int:
+        """When a message (or group, `key` < 0) sent now is due again.
+
+        If it had been held back for room, counts the sends its lateness skipped.
+        """
+        if key in self._held:
+            self._held.discard(key)
+            self.thinned += (now_us - due_us) // interval_us
+        due_us += interval_us
+        return due_us if due_us > now_us else now_us + interval_us
+
+    def due(self, now_us: int, values: dict[str, float | int],
+            room_bytes: int = UNBOUNDED_TX_SPACE) -> list[int]:
+        """Message ids to send now, advancing their schedule.
+
+        HEARTBEAT goes whenever it is due. The rest goes while it fits in
+        `room_bytes` (the port's free space, at `FRAME_BYTES` per message):
+        messages with their own interval first, then the groups in
+        `GROUP_PRIORITY` order. The first that does not fit, and everything
+        after it, waits still due for the next call (late, not lost);
+        `thinned` counts the sends that lateness skipped. `slowdown_us`
+        stretches every interval but HEARTBEAT's.
+        """
         out = []
+        slow = self.slowdown_us
+        full = False
         for msg_id, interval in self._intervals.items():
             if interval <= 0:
                 continue
             due = self._msg_due_us.get(msg_id, now_us)
-            if now_us >= due:
-                out.append(msg_id)
-                due += interval
-                self._msg_due_us[msg_id] = due if due > now_us else now_us + interval
+            if now_us < due:
+                continue
+            if msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
+                size = FRAME_BYTES.get(msg_id, 0)
+                if full or size > room_bytes:
+                    full = True
+                    self._held.add(msg_id)
+                    continue
+                room_bytes -= size
+                interval += slow
+            out.append(msg_id)
+            self._msg_due_us[msg_id] = self._next_due(msg_id, due, interval, now_us)
         overridden = self._intervals
-        for g, (_, _, _, ids) in enumerate(STREAM_GROUPS):
+        for g in _GROUP_ORDER:
             rate = self.group_rate(g, values)
             if rate <= 0:
                 continue
             due = self._group_due_us[g]
             if now_us < due:
                 continue
-            interval = _interval_us(rate)
-            due += interval
-            self._group_due_us[g] = due if due > now_us else now_us + interval
-            for msg_id in ids:
-                if msg_id not in overridden:
-                    out.append(msg_id)
+            ids = [msg_id for msg_id in STREAM_GROUPS[g][3] if msg_id not in overridden]
+            size = sum(FRAME_BYTES[msg_id] for msg_id in ids)
+            if full or size > room_bytes:
+                full = True
+                self._held.add(-1 - g)
+                continue
+            room_bytes -= size
+            self._group_due_us[g] = self._next_due(-1 - g, due, _interval_us(rate) + slow, now_us)
+            out += ids
         return out
-
