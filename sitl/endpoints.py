@@ -11,6 +11,8 @@
 - ``udpout:HOST:PORT`` -- sends datagrams to HOST:PORT, reads the replies.
 - ``udpin:HOST:PORT`` (or ``udp:``) -- listens; it cannot send until a peer
   has spoken, then sends to the last peer heard.
+- ``pty[:LINK][,BAUD]`` -- a serial port on a new pseudo-terminal, paced at
+  BAUD (`sitl.serial_endpoint`).
 
 HOST defaults to 127.0.0.1 (``tcp:5760`` or ``tcp::5760``). Port 0 on a
 listening endpoint picks a free port, and `url` shows the real one.
@@ -94,11 +96,15 @@ def _parse_host_port(rest: str, url: str) -> tuple[str, int]:
     return host or DEFAULT_HOST, port
 
 
-def open_endpoint(url: str) -> TcpServerEndpoint | UdpInEndpoint | UdpOutEndpoint:
+def open_endpoint(url: str) -> Endpoint:
     """Open the endpoint for a pymavlink-style URL; ValueError for a bad URL.
 
     Socket errors (address in use, unknown host) propagate as OSError.
     """
+    if url == "pty" or url.startswith(("pty:", "pty,")):
+        from sitl.serial_endpoint import PtyEndpoint  # it builds on this module
+
+        return PtyEndpoint(url)
     scheme, sep, rest = url.partition(":")
     if not sep:
         raise ValueError(f"{url!r}: expected SCHEME:HOST:PORT (tcp, tcpin, udpin, udpout)")

@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second; 0 = as fast as possible")
     p.add_argument("-I", "--instance", type=int, default=0, help="instance number: ports +10*N, SYSID_THISMAV N+1")
     p.add_argument("--tcp", default=None, metavar="HOST:PORT", help="MAVLink TCP server (default 127.0.0.1:5760)")
-    p.add_argument("--out", action="append", default=[], metavar="URL", help="extra MAVLink endpoint (udpout:H:P, udpin:H:P, tcpin:H:P)")
+    p.add_argument("--out", action="append", default=[], metavar="URL", help="extra MAVLink endpoint (udpout:H:P, udpin:H:P, tcpin:H:P, pty[:LINK][,BAUD])")
     p.add_argument("--no-out", action="store_true", help="no default UDP output to 14550")
     p.add_argument("--defaults", action="append", default=[], metavar="FILE", help="parameter defaults file (.parm/.param), repeatable")
     p.add_argument("--state-dir", default=".", metavar="DIR", help="where eeprom.parm and logs/ live")
@@ -190,10 +190,13 @@ def main(argv: list[str] | None = None) -> int:
 def _summary(sim: Simulation) -> str:
     """What the links carried and dropped, for the operator (stderr, at exit)."""
     lines = [f"hytaq-sitl: stopped at {sim.time_s:.2f} simulated s"]
-    for n, st in enumerate(sim.firmware.gcs.stats):
+    gcs = sim.firmware.gcs
+    for n, st in enumerate(gcs.stats):
         dropped = ", ".join(f"{k} {v}" for k, v in st.dropped.items() if v) or "none"
+        thinned = gcs.schedule(gcs.channels[n]).thinned
         lines.append(f"  mavlink channel {n}: {st.rx_frames} frames in, {st.tx_frames} out "
-                     f"({st.tx_dropped} not sent); input dropped: {dropped}")
+                     f"({st.tx_dropped} not sent, {thinned} stream messages thinned); input dropped: {dropped}")
+    lines += [f"  channel {sim.hal.gcs_ports.index(port)} {port.summary()}" for port in sim.serial_ports]
     if sim.radio is not None:
         r = sim.radio.stats
         bad = ", ".join(f"{k} {v}" for k, v in r["bad_frames"].items() if v) or "none"

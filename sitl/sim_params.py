@@ -16,8 +16,18 @@ SIM_PARAMS = [
     param("SIM_WIND_DIR", ParamType.REAL32, 0.0, 0.0, 360.0, "deg", "Direction the wind blows from"),
     param("SIM_SPEEDUP", ParamType.REAL32, 1.0, 0.0, 1000.0, "", "Simulated seconds per wall second (0 as fast as possible)"),
     param("SIM_XBEE_LOSS", ParamType.REAL32, 0.0, 0.0, 100.0, "%", "Radio frames lost at random"),
+    param("SIM_RADIO_PORT", ParamType.INT8, -1, -1, 3, "", "MAVLink channel whose serial port (--out pty) has a "
+          "simulated SiK telemetry radio (-1: none)"),
+    param("SIM_RADIO_LOSS", ParamType.REAL32, 0.0, 0.0, 100.0, "%", "Telemetry radio frames lost at random, "
+          "each direction"),
+    param("SIM_RADIO_LAT_MS", ParamType.INT16, 0, 0, 5000, "ms", "Telemetry radio latency, each direction"),
+    param("SIM_RADIO_AIR", ParamType.INT16, 64, 2, 250, "kbit/s", "Telemetry radio air data rate (SiK AIR_SPEED), "
+          "half to each direction"),
 ]
 
 #: Parameters about the wall clock only: kept out of the log, so that a run
 #: logs the same bytes at any speedup.
 WALL_CLOCK_PARAMS = ("SIM_SPEEDUP",)
+
+#: The telemetry radio's parameters (`sitl.serial_endpoint.TelemetryRadio`).
+RADIO_PARAMS = ("SIM_RADIO_PORT", "SIM_RADIO_LOSS", "SIM_RADIO_LAT_MS", "SIM_RADIO_AIR")

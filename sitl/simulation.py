@@ -23,7 +23,8 @@ from sitl.plant import Plant, PlantModel
 from sitl.radio import XbeeLink
 from sitl.rcfile import RcScript
 from sitl.sensors import Sensors
-from sitl.sim_params import SIM_PARAMS, WALL_CLOCK_PARAMS
+from sitl.serial_endpoint import PtyEndpoint, place_radio
+from sitl.sim_params import RADIO_PARAMS, SIM_PARAMS, WALL_CLOCK_PARAMS
 
 #: The receiver with no script: sticks centred, throttle down, mode switch low.
 NEUTRAL_RC_US = [1500, 1500, 1000, 1500, 1000, 1500, 1500, 1500] + [0] * 8
@@ -57,6 +58,7 @@ class Simulation:
         log_dir = Path(options.state_dir) / "logs" if options.log else None
         self.hal = SitlHal(Path(options.state_dir), list(gcs_ports or []),
                            radio.vehicle_uart if radio else None, log_dir)
+        self.serial_ports = [p for p in self.hal.gcs_ports if isinstance(p, PtyEndpoint)]
         self.firmware = self._boot_firmware()
         v = self.firmware.params.values
         self.plant = Plant(self.model, crr=v["SIM_CRR"], wind_speed_mps=v["SIM_WIND_SPD"],
@@ -94,7 +96,16 @@ class Simulation:
             v = fw.params.values
             self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
                                   loss_percent=v["SIM_XBEE_LOSS"])
+        self._place_radio(fw)
         return fw
+
+    def _place_radio(self, fw: Copter) -> None:
+        """The telemetry radio where SIM_RADIO_PORT says, as SIM_RADIO_* configure it."""
+        v = fw.params.values
+        warning = place_radio(self.hal.gcs_ports, int(v["SIM_RADIO_PORT"]), self.options.seed,
+                              v["SIM_RADIO_LOSS"], int(v["SIM_RADIO_LAT_MS"]), int(v["SIM_RADIO_AIR"]))
+        if warning:
+            fw.send_text(Severity.WARNING, warning)
 
     def _on_param_change(self, name: str, value: float) -> None:
         v = self.firmware.params.values
@@ -102,6 +113,8 @@ class Simulation:
             self.plant.set_surface(value)
         elif name in ("SIM_WIND_SPD", "SIM_WIND_DIR"):
             self.plant.set_wind(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"])
+        elif name in RADIO_PARAMS:
+            self._place_radio(self.firmware)
         elif self.radio is not None and name in ("XBEE_API", "XBEE_PROTO", "XBEE_BAUD", "SIM_XBEE_LOSS"):
             self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
                                   loss_percent=v["SIM_XBEE_LOSS"])
@@ -147,6 +160,8 @@ class Simulation:
         self._apply_rc(now_us)
         if self.radio is not None:
             self.radio.update(now_us * 1e-6)
+        for port in self.serial_ports:
+            port.update(now_us)
         fw.update()
         if now_us >= self._next_sim_log_us:
             self._next_sim_log_us = now_us + SIM_LOG_PERIOD_US
