@@ -271,6 +271,19 @@ class TelemetryRadio:
         return frame
 
 
+def _push_frames(line: SerialLine, data: bytes, now_us: int) -> tuple[int, int]:
+    """Buffer the whole frames of `data` that fit on `line`: (bytes taken, frames refused)."""
+    if len(data) <= line.space:
+        return line.push(data, now_us), 0
+    taken = refused = 0
+    for frame in split_frames(data):
+        if len(frame) <= line.space:
+            taken += line.push(frame, now_us)
+        else:
+            refused += 1
+    return taken, refused
+
+
 def parse_pty_url(url: str) -> tuple[str | None, int]:
     """``pty[:LINK][,BAUD]`` -> (LINK or None, BAUD); ValueError when malformed."""
     scheme, _, rest = url.partition(":")
@@ -361,15 +374,8 @@ class PtyEndpoint:
 
     def write(self, data: bytes) -> int:
         """Queue whole frames for the line; returns the bytes taken (all, or fewer if full)."""
-        line = self._uart_tx
-        if len(data) <= line.space:
-            return line.push(data, self._now_us)
-        taken = 0
-        for frame in split_frames(data):
-            if len(frame) <= line.space:
-                taken += line.push(frame, self._now_us)
-            else:
-                self.frames_refused += 1
+        taken, refused = _push_frames(self._uart_tx, data, self._now_us)
+        self.frames_refused += refused
         return taken
 
     def tx_space(self) -> int:
@@ -391,7 +397,11 @@ class PtyEndpoint:
         return self._port.connected
 
     def set_radio(self, radio: TelemetryRadio | None) -> None:
-        """Put a telemetry radio on this port (None takes it off)."""
+        """Put a telemetry radio on this port (None takes it off, with what it held)."""
+        if radio is not self.radio:
+            self._to_host.clear()
+            self._down_joiner = FrameReassembler()
+            self._up_joiner = FrameReassembler()
         self.radio = radio
 
     def update(self, now_us: int) -> None:
@@ -417,7 +427,7 @@ class PtyEndpoint:
                 radio.up.push(self._up_joiner.feed(carried), now_us)
             arrived = radio.up.pull(now_us)
             if arrived:
-                self._uart_rx.push(arrived, now_us)
+                radio.up.frames_dropped += _push_frames(self._uart_rx, arrived, now_us)[1]
             status = radio.status_due(now_us)
             if status is not None:
                 self._uart_rx.push(status[0], now_us)
@@ -432,7 +442,7 @@ class PtyEndpoint:
                 radio.down.push(self._down_joiner.feed(out), now_us)
             arrived = radio.down.pull(now_us)
             if arrived:
-                self._to_host.push(arrived, now_us)
+                radio.down.frames_dropped += _push_frames(self._to_host, arrived, now_us)[1]
             out = self._to_host.pull(now_us)
         if out:
             self.bytes_to_host += len(out)

@@ -83,3 +83,6 @@ def test_mavproxy_on_a_57600_pty(tmp_path):
     summary = sitl.stderr_text()
     # The download filled the line, and the line never carried more than 57600 baud allows.
     assert 5000 <= peak_bytes_per_s(summary)[0] <= 5760, summary
+    # ... and the streams gave way to it (counted), rather than the download to them.
+    thinned = re.search(r"mavlink channel 1: .*?(\d+) stream messages thinned", summary)
+    assert thinned and int(thinned.group(1)) > 0, summary
