@@ -233,6 +233,7 @@ GROUP_PRIORITY = ("EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "RC_CHAN", "EXTRA3
 _GROUP_ORDER = tuple(next(g for g, group in enumerate(STREAM_GROUPS) if group[0] == suffix)
                      for suffix in GROUP_PRIORITY)
 MAVLINK2_OVERHEAD_BYTES = 12
+MAX_FRAME_BYTES = MAVLINK2_OVERHEAD_BYTES + 255  # a message not streamed by group, unsigned
 _FRAMES_PER_SEND = {M.MAVLINK_MSG_ID_PID_TUNING: 2}
 #: The most bytes one send of each streamed message puts on the wire (unsigned MAVLink 2).
 FRAME_BYTES = {msg_id: _FRAMES_PER_SEND.get(msg_id, 1)
@@ -362,7 +363,7 @@ class StreamSchedule:
             if now_us < due:
                 continue
             if msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
-                size = FRAME_BYTES.get(msg_id, 0)
+                size = FRAME_BYTES.get(msg_id, MAX_FRAME_BYTES)
                 if full or size > room_bytes:
                     full = True
                     self._held.add(msg_id)
