@@ -131,6 +131,8 @@ def test_link_raw_mode_and_url(tmp_path):
 
 
 def test_link_that_is_not_ours_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="no directory"):
+        open_endpoint(f"pty:{tmp_path / 'missing' / 'tty'}")
     taken = tmp_path / "file"
     taken.write_text("keep me")
     with pytest.raises(ValueError, match="not ours"):
@@ -294,6 +296,27 @@ def test_stream_schedule_frame_sizes_cover_real_frames():
     mav = M.MAVLink(None, 1, 1)
     msg = M.MAVLink_attitude_message(1, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
     assert len(msg.pack(mav)) <= FRAME_BYTES[M.MAVLINK_MSG_ID_ATTITUDE]
+
+
+def test_streams_that_do_not_fit_are_late_not_lost():
+    values = {f"SR0_{g}": 4 for g in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3")}
+    s = StreamSchedule(0)
+    sys_status_group = FRAME_BYTES[M.MAVLINK_MSG_ID_SYS_STATUS] + FRAME_BYTES[M.MAVLINK_MSG_ID_GPS_RAW_INT] \
+        + FRAME_BYTES[M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
+    # Room for the first group only: HEARTBEAT (always) and EXT_STAT, nothing after it.
+    first = s.due(0, values, sys_status_group)
+    assert first == [M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
+    # The rest is still due on the next call, in priority order, raw sensors last.
+    later = s.due(20_000, values)
+    assert later[:2] == [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+    assert later[-2:] == [M.MAVLINK_MSG_ID_RAW_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE]
+    assert s.thinned == 0  # late by less than an interval: nothing skipped
+    assert s.due(40_000, values) == []
+    # Held back for more than an interval: the sends it missed are counted.
+    assert M.MAVLINK_MSG_ID_RAW_IMU not in s.due(250_000, values, sys_status_group)
+    assert M.MAVLINK_MSG_ID_RAW_IMU in s.due(800_000, values)
+    assert s.thinned == 2 * 6  # two sends each of the six groups held back
 
 
 def test_radio_status_slowdown_follows_ardupilot():
