@@ -84,7 +84,7 @@ class SerialLine:
     is integer microseconds, and the count exact (no drift).
     """
 
-    __slots__ = ("baud", "capacity", "_buf", "_start_us", "_sent", "bytes_carried", "bytes_dropped")
+    __slots__ = ("baud", "capacity", "_buf", "_start_us", "_sent", "bytes_dropped")
 
     def __init__(self, baud: int, capacity: int) -> None:
         self.baud = baud
@@ -92,13 +92,7 @@ class SerialLine:
         self._buf = bytearray()
         self._start_us = 0   # when the current busy spell began
         self._sent = 0       # bytes carried since then
-        self.bytes_carried = 0
         self.bytes_dropped = 0
-
-    @property
-    def queued(self) -> int:
-        """Bytes waiting in the buffer."""
-        return len(self._buf)
 
     @property
     def space(self) -> int:
@@ -132,7 +126,6 @@ class SerialLine:
         out = bytes(buf[:n])
         del buf[:n]
         self._sent += n
-        self.bytes_carried += n
         return out
 
     def clear(self) -> None:
@@ -148,7 +141,8 @@ class AirLink:
     dropped whole, as an overflowing SiK buffer loses data), go on the air
     one after another at the link's share of the air rate, are lost with
     probability `loss_percent` (seeded), and come out of the receiving radio
-    `latency_us` after they left.
+    `latency_us` after they left. `frames_dropped` also counts frames the
+    receiving radio's serial port had no room for.
     """
 
     def __init__(self, rng: np.random.Generator, buffer_bytes: int) -> None:
@@ -391,10 +385,6 @@ class PtyEndpoint:
     def host_connections(self) -> int:
         """How many times a host has opened the port."""
         return self._port.connection_count
-
-    @property
-    def host_connected(self) -> bool:
-        return self._port.connected
 
     def set_radio(self, radio: TelemetryRadio | None) -> None:
         """Put a telemetry radio on this port (None takes it off, with what it held)."""
