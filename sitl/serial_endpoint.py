@@ -81,18 +81,23 @@ class SerialLine:
 
     A byte leaves when its ten bits have been shifted out, so in any span of
     simulated time the line carries at most baud/10 bytes per second. Time
-    is integer microseconds, and the count exact (no drift).
+    is integer microseconds, and the count exact (no drift). With
+    `track_frames` (a line fed whole frames) it also knows `frame_left`, the
+    bytes of the frame under way still to leave.
     """
 
-    __slots__ = ("baud", "capacity", "_buf", "_start_us", "_sent", "bytes_dropped")
+    __slots__ = ("baud", "capacity", "_buf", "_start_us", "_sent", "bytes_dropped", "_frames",
+                 "frame_left")
 
-    def __init__(self, baud: int, capacity: int) -> None:
+    def __init__(self, baud: int, capacity: int, track_frames: bool = False) -> None:
         self.baud = baud
         self.capacity = capacity
         self._buf = bytearray()
         self._start_us = 0   # when the current busy spell began
         self._sent = 0       # bytes carried since then
         self.bytes_dropped = 0
+        self._frames: deque[int] | None = deque() if track_frames else None
+        self.frame_left = 0
 
     @property
     def space(self) -> int:
@@ -111,7 +116,10 @@ class SerialLine:
             if now_us >= done_us:
                 self._start_us = now_us
                 self._sent = 0
-        self._buf += data[:n] if n < len(data) else data
+        taken = data[:n] if n < len(data) else data
+        self._buf += taken
+        if self._frames is not None:
+            self._frames.extend(len(frame) for frame in split_frames(taken))
         return n
 
     def pull(self, now_us: int) -> bytes:
@@ -126,12 +134,25 @@ class SerialLine:
         out = bytes(buf[:n])
         del buf[:n]
         self._sent += n
+        frames = self._frames
+        if frames is not None:
+            left = self.frame_left
+            while n:
+                if not left:
+                    left = frames.popleft()
+                step = min(n, left)
+                left -= step
+                n -= step
+            self.frame_left = left
         return out
 
     def clear(self) -> None:
         """Drop what is buffered (counted as dropped)."""
         self.bytes_dropped += len(self._buf)
         self._buf.clear()
+        if self._frames is not None:
+            self._frames.clear()
+            self.frame_left = 0
 
 
 class AirLink:
@@ -337,8 +358,9 @@ class PtyEndpoint:
         self.radio: TelemetryRadio | None = None
         self._now_us = 0
         # Vehicle -> host: the UART, then (with a radio) the ground radio's port.
-        self._uart_tx = SerialLine(baud, UART_TX_BUFFER_BYTES)
-        self._to_host = SerialLine(baud, RADIO_BUFFER_BYTES)
+        self._uart_tx = SerialLine(baud, UART_TX_BUFFER_BYTES, track_frames=True)
+        self._to_host = SerialLine(baud, RADIO_BUFFER_BYTES, track_frames=True)
+        self._skip_to_host = 0  # the rest of a frame under way when a host opened the port
         self._down_joiner = FrameReassembler()
         # Host -> vehicle: the host's line (to the ground radio, or straight to the UART).
         self._host_joiner = FrameReassembler()
@@ -404,6 +426,8 @@ class PtyEndpoint:
         if connected != self._connected:
             self._connected = connected
             self._host_joiner = FrameReassembler()  # a departed host's half frame is not the next one's
+            # A host that opens the port mid-frame gets the next whole frame first.
+            self._skip_to_host = (self._uart_tx if radio is None else self._to_host).frame_left
         if data:
             self.bytes_from_host += len(data)
             whole = self._host_joiner.feed(data)
@@ -436,6 +460,10 @@ class PtyEndpoint:
             out = self._to_host.pull(now_us)
         if out:
             self.bytes_to_host += len(out)
+            if self._skip_to_host:
+                skip = min(self._skip_to_host, len(out))
+                self._skip_to_host -= skip
+                out = out[skip:]
             self._port.write(out)
         self._note_peak(now_us)
 

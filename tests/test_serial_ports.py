@@ -36,6 +36,8 @@ class Host:
         self.mav.robust_parsing = True
         self.received: list = []
         self.bytes_in = 0
+        self.first_bytes = b""
+        self.bad_data = 0
 
     def write(self, data: bytes) -> None:
         os.write(self.fd, data)
@@ -52,8 +54,12 @@ class Host:
                 break
             chunks.append(chunk)
         data = b"".join(chunks)
+        if not self.bytes_in:
+            self.first_bytes = data[:4]
         self.bytes_in += len(data)
-        msgs = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        msgs = self.mav.parse_buffer(data) or []
+        self.bad_data += sum(1 for m in msgs if m.get_type() == "BAD_DATA")
+        msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
         self.received += msgs
         return msgs
 
@@ -209,6 +215,20 @@ def test_nothing_blocks_without_a_host_and_a_stalled_host_stalls_only_its_port(t
         assert rate_hz(stalled.received[before:], "ATTITUDE", 2.0) >= 9
     finally:
         close(sim, ports, *hosts)
+
+
+def test_host_opening_mid_frame_gets_whole_frames_only(tmp_path):
+    sim, ports = make_sim(tmp_path, "pty,115200")
+    try:
+        for _ in range(20):
+            run(sim, 0.37)  # nobody there; the line is often mid-frame
+            host = Host(ports[0].device)
+            run(sim, 0.5, (host,))
+            host.close()
+            assert host.first_bytes[:1] == b"\xfd" and host.bad_data == 0, host.first_bytes
+            assert any(m.get_type() == "ATTITUDE" for m in host.received)
+    finally:
+        close(sim, ports)
 
 
 def test_reopened_port_keeps_the_first_request(tmp_path):
