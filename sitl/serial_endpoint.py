@@ -286,6 +286,58 @@ class TelemetryRadio:
         return frame
 
 
+class HostWriter:
+    """Hands the line's bytes to the host's pty in whole frames only.
+
+    A host that stops reading fills the pty: the frame it was taking is
+    finished as soon as there is room again, and frames that start meanwhile
+    are dropped whole (`frames_dropped`), as are frames under way while no
+    host is there, so a host that resumes, or opens the port mid-frame,
+    never sees half a frame. (The board's USB does not cut frames either.)
+    """
+
+    def __init__(self, port: PtyPort) -> None:
+        self._port = port
+        self._owed = bytearray()  # the rest of a frame the pty took only part of
+        self._dropping = True     # the frame under way is not for this host
+        self.frames_dropped = 0
+
+    def _write(self, data: bytes) -> int:
+        """Bytes of `data` the pty took."""
+        port = self._port
+        before = port.bytes_discarded
+        port.write(data)
+        return len(data) - (port.bytes_discarded - before)
+
+    def deliver(self, out: bytes, continued: int) -> None:
+        """The line's next bytes, of which the first `continued` end the frame under way."""
+        connected = self._port.connected
+        owed = self._owed
+        if owed:
+            if connected:
+                del owed[:self._write(bytes(owed))]
+            else:
+                owed.clear()
+        head = out[:continued]
+        if head and not self._dropping:
+            self._emit(head)
+        for frame in split_frames(out[continued:]) if len(out) > continued else ():
+            self._dropping = not self._port.connected or bool(owed)
+            if self._dropping:
+                self.frames_dropped += self._port.connected
+            else:
+                self._emit(frame)
+
+    def _emit(self, data: bytes) -> None:
+        owed = self._owed
+        if owed:
+            owed += data
+            return
+        taken = self._write(data)
+        if taken < len(data):
+            owed += data[taken:]
+
+
 def _push_frames(line: SerialLine, data: bytes, now_us: int) -> tuple[int, int]:
     """Buffer the whole frames of `data` that fit on `line`: (bytes taken, frames refused)."""
     if len(data) <= line.space:
@@ -360,7 +412,7 @@ class PtyEndpoint:
         # Vehicle -> host: the UART, then (with a radio) the ground radio's port.
         self._uart_tx = SerialLine(baud, UART_TX_BUFFER_BYTES, track_frames=True)
         self._to_host = SerialLine(baud, RADIO_BUFFER_BYTES, track_frames=True)
-        self._skip_to_host = 0  # the rest of a frame under way when a host opened the port
+        self._host_out = HostWriter(self._port)
         self._down_joiner = FrameReassembler()
         # Host -> vehicle: the host's line (to the ground radio, or straight to the UART).
         self._host_joiner = FrameReassembler()
@@ -426,8 +478,6 @@ class PtyEndpoint:
         if connected != self._connected:
             self._connected = connected
             self._host_joiner = FrameReassembler()  # a departed host's half frame is not the next one's
-            # A host that opens the port mid-frame gets the next whole frame first.
-            self._skip_to_host = (self._uart_tx if radio is None else self._to_host).frame_left
         if data:
             self.bytes_from_host += len(data)
             whole = self._host_joiner.feed(data)
@@ -450,6 +500,7 @@ class PtyEndpoint:
         if delivered:
             self._rx_frames += self._rx_joiner.feed(delivered)
         # Vehicle -> host.
+        continued = self._uart_tx.frame_left
         out = self._uart_tx.pull(now_us)
         if radio is not None:
             if out:
@@ -457,14 +508,11 @@ class PtyEndpoint:
             arrived = radio.down.pull(now_us)
             if arrived:
                 radio.down.frames_dropped += _push_frames(self._to_host, arrived, now_us)[1]
+            continued = self._to_host.frame_left
             out = self._to_host.pull(now_us)
         if out:
             self.bytes_to_host += len(out)
-            if self._skip_to_host:
-                skip = min(self._skip_to_host, len(out))
-                self._skip_to_host -= skip
-                out = out[skip:]
-            self._port.write(out)
+            self._host_out.deliver(out, continued)
         self._note_peak(now_us)
 
     def _note_peak(self, now_us: int) -> None:
@@ -493,7 +541,8 @@ class PtyEndpoint:
         line = (f"serial {self.url} ({self.link or 'no link'}) at {self.baud} baud: "
                 f"{self.bytes_to_host} B to the host (at most {self.peak_bytes_per_s} B in a "
                 f"simulated second), {self.bytes_from_host} B from it, {self.host_connections} "
-                f"host connection(s); {self.frames_refused} frames refused (UART buffer full), "
+                f"host connection(s), {self._host_out.frames_dropped} frames it did not read in time; "
+                f"{self.frames_refused} frames refused (UART buffer full), "
                 f"{self._uart_rx.bytes_dropped + self._from_host.bytes_dropped} input bytes "
                 f"dropped (overrun)")
         radio = self.radio

@@ -209,10 +209,13 @@ def test_nothing_blocks_without_a_host_and_a_stalled_host_stalls_only_its_port(t
         assert rate_hz(reader.received, "HEARTBEAT", 30.0) >= 0.95
         assert rate_hz(reader.received, "ATTITUDE", 30.0) >= 9.5
         assert ports[0].bytes_to_host - ports[1].bytes_to_host < 2000  # its line ran on
-        stalled.pump()  # the stalled host resumes and still gets frames
+        stalled.pump()  # the stalled host resumes and still gets frames, whole ones only
         before = len(stalled.received)
         run(sim, 2.0, (stalled, reader))
         assert rate_hz(stalled.received[before:], "ATTITUDE", 2.0) >= 9
+        assert stalled.bad_data == 0 and stalled.first_bytes[:1] == b"\xfd"
+        assert "0 frames it did not read" not in ports[0].summary()
+        assert "0 frames it did not read" in ports[1].summary()
     finally:
         close(sim, ports, *hosts)
 
