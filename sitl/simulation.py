@@ -57,12 +57,21 @@ class Simulation:
         log_dir = Path(options.state_dir) / "logs" if options.log else None
         self.hal = SitlHal(Path(options.state_dir), list(gcs_ports or []),
                            radio.vehicle_uart if radio else None, log_dir)
+        self._next_sim_log_us = 0
+        self.plant = Plant(self.model)
+        self.plant.reset_on_ground(math.radians(options.home[3]))
+        self._boot()
+
+    # ------------------------------------------------------------ firmware
+    def _boot(self) -> None:
+        """Everything a boot builds from the stored parameters: the firmware, the loop and
+        physics rates, the board's sensors (their clocks start with the firmware's), the world's
+        parameters. At start and at every reboot alike."""
         self.firmware = self._boot_firmware()
         v = self.firmware.params.values
-        self.plant = Plant(self.model, crr=v["SIM_CRR"], wind_speed_mps=v["SIM_WIND_SPD"],
-                           wind_from_deg=v["SIM_WIND_DIR"])
-        self.plant.reset_on_ground(math.radians(options.home[3]))
-        self.sensors = Sensors(self.hal, options.seed, options.home, self.model.cage.radius_m)
+        self.plant.set_surface(v["SIM_CRR"])
+        self.plant.set_wind(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"])
+        self.sensors = Sensors(self.hal, self.options.seed, self.options.home, self.model.cage.radius_m)
         self.loop_rate_hz = self.firmware.loop_rate_hz
         self.loop_us = 1_000_000 // self.loop_rate_hz
         self.substeps = max(1, round(v["SIM_RATE_HZ"] / self.loop_rate_hz))
@@ -71,12 +80,10 @@ class Simulation:
             self.firmware.send_text(Severity.WARNING, f"SIM_RATE_HZ {v['SIM_RATE_HZ']} is not a multiple of "
                                     f"SCHED_LOOP_RATE {self.loop_rate_hz}: physics at "
                                     f"{self.substeps * self.loop_rate_hz} Hz")
-        self._next_sim_log_us = 0
         self._last_rc_row: list[int] | None = None
-        self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
-        self._apply_rc(0)
+        self.sensors.update(self.plant.state, self.hal.clock.micros(), v["WENC_CPR"])
+        self._apply_rc(self.hal.clock.sim_us)
 
-    # ------------------------------------------------------------ firmware
     def _boot_firmware(self) -> Copter:
         o = self.options
         overrides = {"SYSID_THISMAV": o.instance + 1}
@@ -110,7 +117,7 @@ class Simulation:
         """Restart the firmware with its stored parameters; the world goes on."""
         self.firmware.shutdown()
         self.hal.clock.reboot()
-        self.firmware = self._boot_firmware()
+        self._boot()
 
     # ---------------------------------------------------------------- loop
     @property
