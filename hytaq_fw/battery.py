@@ -12,6 +12,7 @@ from __future__ import annotations
 import enum
 
 from .hal import BatterySample
+from .param_checks import ordered
 from .params import ParamType, param
 
 _ACTIONS = ((0, "None"), (1, "Land (rolling: stop, then disarm)"), (2, "Brake"), (5, "Terminate"))
@@ -27,6 +28,9 @@ PARAMS = [
     param("BATT_FS_LOW_ACT", ParamType.INT8, 1, 0, 5, "", "Action at the low-battery failsafe", _ACTIONS),
     param("BATT_FS_CRT_ACT", ParamType.INT8, 1, 0, 5, "", "Action at the critical-battery failsafe", _ACTIONS),
 ]
+#: The critical level comes after the low one (when both are enabled).
+CHECKS = [ordered("BATT_CRT_VOLT", "BATT_LOW_VOLT", unless_zero=True),
+          ordered("BATT_CRT_MAH", "BATT_LOW_MAH", unless_zero=True)]
 
 
 class BatteryLevel(enum.IntEnum):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+from .param_checks import ordered
 from .params import ParamType, param
 
 PARAMS = [
@@ -28,6 +29,7 @@ PARAMS = [
     param("MOT_ARM_LEN", ParamType.REAL32, 0.13, 0.05, 0.5, "m", "Distance of each motor pair's line from the hinge axis (and of each motor from the centreline)"),
     param("MOT_YAW_TORQUE", ParamType.REAL32, 0.016, 0.001, 0.1, "m", "Yaw reaction torque per newton of thrust"),
 ]
+CHECKS = [ordered("MOT_PWM_MIN", "MOT_PWM_MAX")]
 
 
 class ThrustCurve:

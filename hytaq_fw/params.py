@@ -14,15 +14,20 @@ the shortest decimal that survives the float32 round trip (0.1 stays 0.1, and
 from __future__ import annotations
 
 import enum
+import errno
 import math
 import numbers
 import os
 import re
 import struct
 import tempfile
-from collections.abc import Callable, Iterable
+from collections import ChainMap
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+
+from .enums import Severity
+from .param_checks import ParamCheck
 
 __all__ = [
     "ParamType",
@@ -262,7 +267,8 @@ class ParamTable:
     change goes through `set` (or `set_default`) and is announced to listeners.
     """
 
-    __slots__ = ("values", "names", "_defs", "_index", "_defaults", "_user_set", "_listeners")
+    __slots__ = ("values", "names", "_defs", "_index", "_defaults", "_user_set", "_listeners",
+                 "_checks")
 
     def __init__(self, defs: Iterable[ParamDef]) -> None:
         by_name: dict[str, ParamDef] = {}
@@ -277,6 +283,7 @@ class ParamTable:
         self.values: dict[str, float | int] = dict(self._defaults)
         self._user_set: set[str] = set()
         self._listeners: list[Callable[[str, float | int], None]] = []
+        self._checks: dict[str, list[ParamCheck]] = {}
 
     def __len__(self) -> int:
         return len(self.names)
@@ -327,6 +334,9 @@ class ParamTable:
             origin = f" (from {source})" if source else ""
             raise ParamError(f"{name}: unknown parameter, value {value!r} ignored{origin}")
         new = self._defs[name].coerce(value, source)
+        problem = self._conflict(ChainMap({name: new}, self.values), {name})
+        if problem is not None:
+            raise ParamError(f"{problem}{f' (from {source})' if source else ''}")
         self._user_set.add(name)
         self._store(name, new)
         return new
@@ -351,26 +361,55 @@ class ParamTable:
         """Call ``fn(name, value)`` after every change of a value."""
         self._listeners.append(fn)
 
+    # --- rules between parameters (`param_checks`) --------------------------
+
+    def add_checks(self, checks: Iterable[ParamCheck]) -> None:
+        """Rules every change must keep from now on (the values already there are not judged)."""
+        for check in checks:
+            for name in check.names:
+                self._def(name)
+                self._checks.setdefault(name, []).append(check)
+
+    def _conflict(self, values: Mapping[str, float | int], changed: Iterable[str]) -> str | None:
+        """The first rule about a `changed` name that `values` break, as text; None if none."""
+        for name in changed:
+            for check in self._checks.get(name, ()):
+                problem = check.problem(values)
+                if problem is not None:
+                    return problem
+        return None
+
     def load_defaults(self, path: str | os.PathLike[str]) -> list[str]:
         """Apply a `.parm`/`.param` file as defaults; later lines win.
 
         The whole file is checked before anything is applied: a bad line or
-        value raises `ParamFileError` naming the line. Names the vehicle does
-        not have are ignored, as ArduPilot does (so a full parameter dump from
-        another vehicle loads); they come back as warning strings.
+        value, or values that break a rule between parameters once the file
+        is applied, raise `ParamFileError` naming the (last such) line. Names
+        the vehicle does not have are ignored, as ArduPilot does (so a full
+        parameter dump from another vehicle loads); they come back as warning
+        strings.
         """
         entries = parse_param_file(path)
         warnings = []
-        checked = []
+        checked: dict[str, float | int] = {}
+        line_of: dict[str, int] = {}
         for name, value, line in entries:
             if name not in self._defs:
                 warnings.append(f"{path}:{line}: unknown parameter {name} ignored")
                 continue
             try:
-                checked.append((name, self._defs[name].coerce(value)))
+                checked[name] = self._defs[name].coerce(value)
             except ParamError as err:
                 raise ParamFileError(path, line, str(err)) from None
-        for name, value in checked:
+            line_of[name] = line
+        after = ChainMap({n: v for n, v in checked.items() if n not in self._user_set}, self.values)
+        for name in sorted(checked, key=line_of.__getitem__):
+            for check in self._checks.get(name, ()):
+                problem = check.problem(after)
+                if problem is not None:
+                    line = max(line_of.get(n, 0) for n in check.names)
+                    raise ParamFileError(path, line, problem)
+        for name, value in checked.items():
             self.set_default(name, value)
         return warnings
 
@@ -385,6 +424,19 @@ class ParamTable:
         return _float32(float(value))
 
 
+#: File text quoted in a message is cut to this many characters, so that a
+#: warning about a huge line still fits a few STATUSTEXT chunks.
+QUOTE_MAX_CHARS = 24
+
+
+def _quote(text: str) -> str:
+    """`text` quoted in ASCII (escapes for the rest), cut to QUOTE_MAX_CHARS characters."""
+    shown = ascii(text[:QUOTE_MAX_CHARS + 1])[1:-1]
+    if len(shown) > QUOTE_MAX_CHARS:
+        return f"'{shown[:QUOTE_MAX_CHARS]}'..."
+    return f"'{shown}'"
+
+
 def _parse_line(text: str) -> tuple[str, float] | str | None:
     """One line: None if blank or comment, ``(name, value)``, or a reason string."""
     text = text.split("#", 1)[0].strip()
@@ -393,13 +445,13 @@ def _parse_line(text: str) -> tuple[str, float] | str | None:
     fields = [f for f in _SEPARATORS_RE.split(text) if f]
     name = fields[0]
     if not _NAME_RE.match(name):
-        return f"bad parameter name {name!r}"
+        return f"bad parameter name {_quote(name)}"
     if len(fields) < 2:
         return f"{name}: missing value"
     if len(fields) > 2:
-        return f"{name}: unexpected text after the value: {' '.join(fields[2:])!r}"
+        return f"{name}: unexpected text after the value: {_quote(' '.join(fields[2:]))}"
     if not _NUMBER_RE.match(fields[1]):
-        return f"{name}: value {fields[1]!r} is not a finite number"
+        return f"{name}: value {_quote(fields[1])} is not a finite number"
     return name, float(fields[1])
 
 
@@ -439,24 +491,51 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+#: Errors a save can recover from by giving up the store's reserve: out of
+#: file descriptors (process or system) or of disk space (device or quota).
+_RESERVE_ERRORS = frozenset({errno.EMFILE, errno.ENFILE, errno.ENOSPC, errno.EDQUOT})
+
+
 class ParamStore:
     """The persistent store (`eeprom.parm`): values that differ from defaults.
 
     Listens to the table; `poll` writes a change within 0.5 s of simulated
-    time (at most one write per 0.5 s under a flood). Writes are atomic: a
-    crash leaves either the old or the new store, never a mixture.
+    time (at most one write per 0.5 s under a flood). Writes are atomic
+    (temporary file, fsync, rename): a crash leaves either the old or the new
+    store, never a mixture, and the next `load` removes the temporary files
+    a crash left.
+
+    Like the board's EEPROM, the store does not share its resources with the
+    rest of the firmware: from `load` (the boot) it holds a reserve file,
+    ``.eeprom.parm.reserve``, open: one file descriptor and RESERVE_BYTES of
+    disk set aside. When a save fails for want of descriptors or of space
+    (ground-station clients, a log that filled the disk), the reserve is
+    given up, the save tried again, and the reserve taken back. A save that
+    still fails keeps the old store and the change pending, is retried at
+    the write interval, and is reported (`poll`, `error`): the value is live
+    but not stored.
     """
 
     WRITE_INTERVAL_S = 0.5
+    #: While saves keep failing, the ground station is told again this often.
+    REPORT_INTERVAL_S = 30.0
+    #: Disk kept for the store: more than two copies of a store in which
+    #: every parameter differs from its default.
+    RESERVE_BYTES = 64 * 1024
     HEADER = "# HyTAQ stored parameters: values changed from their defaults\n"
 
     def __init__(self, table: ParamTable, path: Path) -> None:
         self.table = table
         self.path = Path(path)
         self.dirty = False
+        #: Why the last save failed; None while the store holds every live value.
+        self.error: str | None = None
         self._on_disk: str | None = None
         self._last_write_s: float | None = None
-        self._failing = False
+        self._reported: tuple[str, float] | None = None  # (error, simulated time) last reported
+        self._corrupt_in_place = False  # a corrupt store that could not be moved aside yet
+        self._reserve_fd: int | None = None
+        self._reserve_path = self.path.with_name(f".{self.path.name}.reserve")
         table.add_listener(self._on_change)
 
     def _on_change(self, name: str, value: float | int) -> None:
@@ -466,13 +545,20 @@ class ParamStore:
         """Ask for a write at the next due `poll` (or `flush`)."""
         self.dirty = True
 
+    # --- boot -------------------------------------------------------------
+
     def load(self) -> list[str]:
         """Apply the stored values; return warnings to send as STATUSTEXT.
 
-        Unknown names and refused values are skipped with a warning. A store
-        that cannot be parsed is renamed to ``eeprom.parm.corrupt-N`` and none
-        of it is applied.
+        Unknown names and refused values are skipped with a warning (values
+        that only make sense together are applied in as many rounds as they
+        need). A store that cannot be parsed is renamed to
+        ``eeprom.parm.corrupt-N`` and none of it is applied; if it cannot be
+        renamed (a read-only directory) the vehicle still starts on defaults,
+        and the rename is tried again before the first save overwrites it.
         """
+        self._remove_leftover_temp_files()
+        self._take_reserve()
         label = self.path.name
         if not self.path.exists():
             self._on_disk = self.HEADER
@@ -480,26 +566,101 @@ class ParamStore:
         try:
             entries = parse_param_file(self.path)
         except ParamFileError as err:
-            n = 1
-            while (aside := self.path.with_name(f"{label}.corrupt-{n}")).exists():
-                n += 1
-            os.rename(self.path, aside)
-            _fsync_dir(self.path.parent)
             self._on_disk = self.HEADER
-            return [f"{label} corrupt (line {err.line}: {err.message}); "
-                    f"moved to {aside.name}, using defaults"]
-        warnings = []
-        for name, value, line in entries:
-            if name not in self.table:
-                warnings.append(f"{label}:{line}: unknown parameter {name} ignored")
-                continue
+            problem = f"{label} corrupt (line {err.line}: {err.message})"
             try:
-                self.table.set(name, value, source=f"{label}:{line}")
-            except ParamError as err:
-                warnings.append(f"{err}; skipped")
+                aside = self._move_corrupt_aside()
+            except OSError as move_err:
+                self._corrupt_in_place = True
+                return [f"{problem}; cannot move it aside ({move_err.strerror or move_err}), "
+                        "using defaults"]
+            return [f"{problem}; moved to {aside}, using defaults"]
+        warnings = []
+        pending: list[tuple[str, float, int]] = []
+        for name, value, line in entries:
+            if name in self.table:
+                pending.append((name, value, line))
+            else:
+                warnings.append(f"{label}:{line}: unknown parameter {name} ignored")
+        while pending:
+            refused = []
+            for name, value, line in pending:
+                try:
+                    self.table.set(name, value, source=f"{label}:{line}")
+                except ParamError as err:
+                    refused.append((name, value, line, err))
+            if len(refused) == len(pending):
+                warnings += [f"{err}; skipped" for *_, err in refused]
+                break
+            pending = [(name, value, line) for name, value, line, _ in refused]
         self._on_disk = self.path.read_text(encoding="utf-8")
         self.dirty = False
         return warnings
+
+    def _move_corrupt_aside(self) -> str:
+        """Rename the store to the first free ``eeprom.parm.corrupt-N``; returns that name."""
+        n = 1
+        while (aside := self.path.with_name(f"{self.path.name}.corrupt-{n}")).exists():
+            n += 1
+        os.rename(self.path, aside)
+        _fsync_dir(self.path.parent)
+        self._corrupt_in_place = False
+        return aside.name
+
+    def _remove_leftover_temp_files(self) -> None:
+        """Temporary files of a save that a crash interrupted (never a store)."""
+        for leftover in self.path.parent.glob(f".{self.path.name}.*.tmp"):
+            try:
+                leftover.unlink()
+            except OSError:
+                pass  # a read-only directory: harmless, the store itself is whole
+
+    # --- the reserve --------------------------------------------------------
+
+    def _take_reserve(self) -> None:
+        """Hold the reserve file open, with as much of RESERVE_BYTES as the disk gives.
+
+        In a directory where it cannot be created, the directory itself is
+        held: the descriptor is still set aside.
+        """
+        if self._reserve_fd is not None:
+            return
+        try:
+            fd = os.open(self._reserve_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        except OSError:
+            try:
+                fd = os.open(self.path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+            except OSError:
+                return
+        else:
+            try:
+                size = os.fstat(fd).st_size
+                if size < self.RESERVE_BYTES:
+                    os.pwrite(fd, bytes(self.RESERVE_BYTES - size), size)
+            except OSError:
+                pass  # a full disk: the reserve is what it could get
+        self._reserve_fd = fd
+
+    def _give_up_reserve(self) -> None:
+        """Close the reserve and free its disk, for a save that needs them."""
+        fd = self._reserve_fd
+        if fd is None:
+            return
+        self._reserve_fd = None
+        try:
+            os.ftruncate(fd, 0)
+        except OSError:
+            pass  # the directory held as the reserve: nothing to free
+        os.close(fd)
+
+    def close(self) -> None:
+        """Save what is pending (see `flush`) and release the reserve (exit, reboot)."""
+        self.flush()
+        fd, self._reserve_fd = self._reserve_fd, None
+        if fd is not None:
+            os.close(fd)
+
+    # --- saving -------------------------------------------------------------
 
     def wipe(self) -> None:
         """Erase the store (``--wipe``); corrupt copies kept aside stay."""
@@ -518,17 +679,43 @@ class ParamStore:
     def flush(self) -> bool:
         """Write the store now if anything changed; return whether it wrote.
 
-        On an I/O error the old store stays, no temporary file is left, the
-        store stays dirty and the error propagates.
+        Never raises for an I/O error: the old store stays, no temporary
+        file is left, the store stays dirty and `error` says why.
         """
         if not self.dirty:
             return False
         text = self.render()
         if text == self._on_disk:
             self.dirty = False
+            self.error = None
             return False
+        try:
+            try:
+                self._write(text)
+            except OSError as err:
+                if err.errno not in _RESERVE_ERRORS or self._reserve_fd is None:
+                    raise
+                self._give_up_reserve()
+                try:
+                    self._write(text)
+                finally:
+                    self._take_reserve()
+        except OSError as err:
+            self.error = err.strerror or str(err)
+            return False
+        self._on_disk = text
+        self.dirty = False
+        self.error = None
+        return True
+
+    def _write(self, text: str) -> None:
+        """One atomic write of `text`; raises OSError, leaving the old store and no temporary file."""
         directory = self.path.parent
         directory.mkdir(parents=True, exist_ok=True)
+        if self._corrupt_in_place:  # a corrupt store is kept, never overwritten
+            if self.path.exists():
+                self._move_corrupt_aside()
+            self._corrupt_in_place = False
         fd, tmp_name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as tmp:
@@ -541,15 +728,14 @@ class ParamStore:
             Path(tmp_name).unlink(missing_ok=True)
             raise
         _fsync_dir(directory)
-        self._on_disk = text
-        self.dirty = False
-        return True
 
-    def poll(self, now_s: float) -> str | None:
+    def poll(self, now_s: float) -> tuple[Severity, str] | None:
         """Flush when due; call often with simulated time.
 
-        Returns a warning (for STATUSTEXT) the first time a write fails;
-        failed writes are retried at the write interval.
+        Returns a STATUSTEXT for the ground station, or None: an error when a
+        save fails (again every REPORT_INTERVAL_S while saves keep failing,
+        and at once if the reason changes), and a notice when a save works
+        again. Failed saves are retried at the write interval.
         """
         if not self.dirty:
             return None
@@ -557,14 +743,16 @@ class ParamStore:
         if last is not None and 0.0 <= now_s - last < self.WRITE_INTERVAL_S:
             return None
         self._last_write_s = now_s
-        try:
-            self.flush()
-        except OSError as err:
-            first = not self._failing
-            self._failing = True
-            return f"cannot save parameters: {err.strerror or err}" if first else None
-        self._failing = False
-        return None
+        self.flush()
+        reported = self._reported
+        if self.error is None:
+            self._reported = None
+            return None if reported is None else (Severity.INFO, "Param store: saved")
+        if reported is not None and reported[0] == self.error and (
+                0.0 <= now_s - reported[1] < self.REPORT_INTERVAL_S):
+            return None
+        self._reported = (self.error, now_s)
+        return Severity.ERROR, f"Param store: could not save: {self.error}; values live, not stored"
 
 
 def _group_of(name: str) -> str:

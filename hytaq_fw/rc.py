@@ -8,7 +8,10 @@ refresh. Everything is timed in the firmware's clock (simulated time).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from .hal import RcInputSample
+from .param_checks import ParamCheck, one_of, ordered
 from .params import ParamType, param
 
 NUM_CHANNELS = 16
@@ -39,6 +42,17 @@ PARAMS = [
     *[param(f"FLTMODE{n}", ParamType.INT8, default, 0, 127, "", f"Flight mode at switch position {n}", _MODE_VALUES)
       for n, default in zip(range(1, 7), (0, 2, 9, 40, 40, 17))],
 ]
+#: As ArduPilot's RC checks: MIN <= TRIM <= MAX (a throttle's trim may sit at an end), MIN < MAX.
+CHECKS = [check for n in range(1, 9) for check in (
+    ordered(f"RC{n}_MIN", f"RC{n}_MAX"),
+    ordered(f"RC{n}_MIN", f"RC{n}_TRIM", strict=False),
+    ordered(f"RC{n}_TRIM", f"RC{n}_MAX", strict=False))]
+
+
+def mode_checks(mode_numbers: Iterable[int]) -> list[ParamCheck]:
+    """FLTMODEn must name one of `mode_numbers` (the modes the vehicle has)."""
+    numbers = frozenset(mode_numbers)
+    return [one_of(f"FLTMODE{n}", numbers, "mode") for n in range(1, 7)]
 
 
 class RcInput:

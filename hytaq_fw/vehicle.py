@@ -37,6 +37,7 @@ from .hal import Hal
 from .modes import ALL_MODES, Mode, ModeNumber
 from .motors import Mixer
 from .nav import AltitudeEstimator, Position, WheelOdometry
+from .param_checks import ParamCheck
 from .params import ParamDef, ParamStore, ParamTable, ParamType, param
 from .rc import RcInput
 from .rolling_control import RollingController
@@ -91,6 +92,12 @@ def all_param_defs(board_defs: Iterable[ParamDef] = ()) -> list[ParamDef]:
     ]
 
 
+def all_param_checks() -> list[ParamCheck]:
+    """Every rule between parameters, from their owners; FLTMODEn against the modes this vehicle has."""
+    return [*motors.CHECKS, *rc_mod.CHECKS, *battery_mod.CHECKS,
+            *rc_mod.mode_checks(cls.number for cls in ALL_MODES)]
+
+
 class Copter:
     """The firmware. Call :meth:`update` once per main loop, after the HAL's samples are fresh.
 
@@ -112,6 +119,7 @@ class Copter:
                  unlogged_params: Iterable[str] = ()):
         self.hal = hal
         self.params = ParamTable(all_param_defs(board_param_defs))
+        self.params.add_checks(all_param_checks())
         boot_warnings: list[str] = []
         for name, value in (default_overrides or {}).items():
             self.params.set_default(name, value)
@@ -264,9 +272,9 @@ class Copter:
         self.position.update(self.hal.gps)
 
     def _param_store_poll(self) -> None:
-        warning = self.param_store.poll(self.time_us() * 1e-6)
-        if warning:
-            self.send_text(Severity.ERROR, warning)
+        notice = self.param_store.poll(self.time_us() * 1e-6)
+        if notice is not None:
+            self.send_text(*notice)
 
     # --------------------------------------------------------------------- rc
     def _rc_update(self) -> None:
@@ -560,7 +568,7 @@ class Copter:
 
     def shutdown(self) -> None:
         """Save the parameters and close the log (exit, reboot)."""
-        self.param_store.flush()
+        self.param_store.close()
         if self._log is not None:
             self._log.close()
 

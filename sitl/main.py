@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from hytaq_fw.params import ParamFileError, ParamTable, parse_param_file
-from hytaq_fw.vehicle import all_param_defs
+from hytaq_fw.vehicle import all_param_checks, all_param_defs
 from sitl.endpoints import open_endpoint
 from sitl.plant import PlantModel
 from sitl.radio import XbeeLink, open_station_port
@@ -97,6 +97,7 @@ def _home(text: str) -> tuple[float, float, float, float]:
 def _check_defaults(paths: list[Path]) -> None:
     """Parse every defaults file against the real table, before anything is written."""
     table = ParamTable(all_param_defs(SIM_PARAMS))
+    table.add_checks(all_param_checks())
     for path in paths:
         if not path.is_file():
             raise UsageError(f"{path}:0: no such parameter file")
@@ -173,18 +174,36 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     fields = [f"{key}={value}" for key, values in ready.items() for value in values]
     print("READY " + " ".join(fields), flush=True)
-    print(f"hytaq-sitl: SYSID {sim.firmware.params.values['SYSID_THISMAV']}, "
-          f"speedup {sim.firmware.params.values['SIM_SPEEDUP']:g}, state in {sim.options.state_dir}", file=sys.stderr)
+    _say(f"hytaq-sitl: SYSID {sim.firmware.params.values['SYSID_THISMAV']}, "
+         f"speedup {sim.firmware.params.values['SIM_SPEEDUP']:g}, state in {sim.options.state_dir}")
     try:
         sim.run(duration, should_stop=lambda: stop["flag"])
     finally:
-        sim.close()
-        for endpoint in sim.hal.gcs_ports:
-            endpoint.close()
-        if sim.radio is not None:
-            sim.radio.port.close()
-        print(_summary(sim), file=sys.stderr)
+        _shut_down(sim)
     return 0
+
+
+def _say(text: str) -> None:
+    """A line on stderr for the operator; a stderr that cannot be written (full disk) is not fatal."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except OSError:
+        pass
+
+
+def _shut_down(sim: Simulation) -> None:
+    """Flush the log, save the parameters and close the links; the exit stays clean whatever the disk does."""
+    sim.close()
+    ports = [*sim.hal.gcs_ports, *([] if sim.radio is None else [sim.radio.port])]
+    for port in ports:
+        try:
+            port.close()
+        except OSError:
+            pass
+    error = sim.firmware.param_store.error
+    if error is not None:
+        _say(f"hytaq-sitl: parameters not saved: {error}")
+    _say(_summary(sim))
 
 
 def _summary(sim: Simulation) -> str:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.enums import Severity
 from hytaq_fw.params import (
     ParamDef,
     ParamError,
@@ -45,6 +46,14 @@ def make_defs() -> list[ParamDef]:
 @pytest.fixture
 def table() -> ParamTable:
     return ParamTable(make_defs())
+
+
+RESERVE = ".eeprom.parm.reserve"
+
+
+def files(directory: Path) -> list[str]:
+    """Names in `directory` apart from the store's reserve."""
+    return sorted(p.name for p in directory.iterdir() if p.name != RESERVE)
 
 
 def write(path: Path, text: str | bytes) -> Path:
@@ -385,7 +394,7 @@ def test_defaults_moving_values_write_nothing(table, tmp_path):
     table.set_default("SIM_CRR", 0.03)  # the value follows: the table hears of it
     assert store.dirty
     assert store.flush() is False and not store.dirty
-    assert list(tmp_path.iterdir()) == []
+    assert files(tmp_path) == []
 
 
 def test_store_keeps_only_differences_so_new_defaults_apply(table, tmp_path):
@@ -446,8 +455,7 @@ def test_corrupt_store_is_moved_aside_and_defaults_kept(tmp_path, content):
     path.unlink()
     store.load()
     assert store.flush()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "eeprom.parm", "eeprom.parm.corrupt-1", "eeprom.parm.corrupt-2"]
+    assert files(tmp_path) == ["eeprom.parm", "eeprom.parm.corrupt-1", "eeprom.parm.corrupt-2"]
 
 
 def test_crash_during_write_leaves_old_store_intact(table, tmp_path, monkeypatch):
@@ -462,19 +470,21 @@ def test_crash_during_write_leaves_old_store_intact(table, tmp_path, monkeypatch
 
     monkeypatch.setattr(os, "replace", crash)
     table.set("SIM_CRR", 0.05)
-    with pytest.raises(OSError):
-        store.flush()
+    assert store.flush() is False
     assert path.read_bytes() == old
-    assert [p.name for p in tmp_path.iterdir()] == ["eeprom.parm"]
-    assert store.dirty
-    # poll reports the failure once, then keeps retrying quietly.
-    assert store.poll(10.0) == "cannot save parameters: No space left on device"
-    assert store.poll(11.0) is None
+    assert files(tmp_path) == ["eeprom.parm"]
+    assert store.dirty and store.error == "No space left on device"
+    assert table.get("SIM_CRR") == 0.05  # live, not stored
+    # poll reports the failure, keeps retrying, repeats the report every 30 s.
+    failed = (Severity.ERROR, "Param store: could not save: No space left on device; values live, not stored")
+    assert store.poll(10.0) == failed
+    assert [store.poll(10.0 + k * 0.5) for k in range(1, 60)] == [None] * 59
+    assert store.poll(40.0) == failed
     monkeypatch.undo()
-    store.poll(12.0)
-    assert not store.dirty
+    assert store.poll(40.5) == (Severity.INFO, "Param store: saved")
+    assert not store.dirty and store.error is None
     assert "SIM_CRR 0.05" in path.read_text()
-    assert [p.name for p in tmp_path.iterdir()] == ["eeprom.parm"]
+    assert files(tmp_path) == ["eeprom.parm"]
 
 
 def test_write_goes_through_a_temp_file_in_the_same_directory(table, tmp_path, monkeypatch):
