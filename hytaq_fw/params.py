@@ -558,7 +558,14 @@ class ParamStore:
         and the rename is tried again before the first save overwrites it.
         """
         self._remove_leftover_temp_files()
-        self._take_reserve()
+        try:
+            return self._load()
+        finally:
+            # Taken last: at a reboot with every descriptor in use, the one the old
+            # store's reserve freed is what reads the store.
+            self._take_reserve()
+
+    def _load(self) -> list[str]:
         label = self.path.name
         if not self.path.exists():
             self._on_disk = self.HEADER
@@ -593,7 +600,10 @@ class ParamStore:
                 warnings += [f"{err}; skipped" for *_, err in refused]
                 break
             pending = [(name, value, line) for name, value, line, _ in refused]
-        self._on_disk = self.path.read_text(encoding="utf-8")
+        try:
+            self._on_disk = self.path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            self._on_disk = None  # not known: the next change rewrites it
         self.dirty = False
         return warnings
 

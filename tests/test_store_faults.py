@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from closed_loop import VEHICLE_DEFAULTS
+from sitl_process import Link, Sitl
 
 from hytaq_fw.enums import Severity
 from hytaq_fw.params import ParamStore, ParamTable, ParamType, param
@@ -220,3 +221,41 @@ def test_the_emulator_exits_0_when_the_parameters_cannot_be_saved(tmp_path, monk
     assert sitl_main.main(argv) == 0
     err = capsys.readouterr().err
     assert "hytaq-sitl: parameters not saved: No space left on device" in err
+
+
+def test_on_a_disk_the_log_filled_values_are_stored_and_sigterm_exits_0(small_disk):
+    # The real emulator, logging onto a 512 kB disk until it is full.
+    with Sitl(small_disk, log=True) as sitl:
+        link = Link(sitl.tcp_url)
+        link.wait_text("Logging stopped", sim_timeout_s=600.0)
+        assert os.statvfs(small_disk).f_bavail == 0
+        ack = link.param_set("GRND_SPD_MAX", 4.5)
+        assert ack.param_value == 4.5
+        link.advance(1.0)
+        assert stored(small_disk / "eeprom.parm")["GRND_SPD_MAX"] == "4.5"
+        ack = link.param_set("GRND_SPD_MAX", 5.5)
+        link.close()
+        assert sitl.stop() == 0, sitl.stderr_tail()
+    assert stored(small_disk / "eeprom.parm")["GRND_SPD_MAX"] == "5.5"
+
+
+def test_a_reboot_with_every_descriptor_taken_keeps_the_stored_values(tmp_path, few_descriptors):
+    sim = simulation(tmp_path)
+    sim.firmware.params.set("GRND_SPD_MAX", 4.5, source="GCS")
+    sim.run(1.0)
+    fds = exhaust_descriptors()
+    try:
+        sim.firmware.request_reboot()
+        sim.run(0.5)
+        fw = sim.firmware
+        assert fw.params.values["GRND_SPD_MAX"] == 4.5
+        assert not [t for t in texts(sim) if "corrupt" in t or "Param store" in t], texts(sim)
+        fw.params.set("GRND_SPD_MAX", 5.5, source="GCS")
+        sim.run(1.0)
+        assert fw.param_store.error is None
+    finally:
+        for fd in fds:
+            os.close(fd)
+    assert stored(tmp_path / "eeprom.parm")["GRND_SPD_MAX"] == "5.5"
+    assert not list(tmp_path.glob("eeprom.parm.corrupt-*"))
+    sim.close()
