@@ -602,7 +602,7 @@ class ParamStore:
             pending = [(name, value, line) for name, value, line, _ in refused]
         try:
             self._on_disk = self.path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError):
+        except OSError:
             self._on_disk = None  # not known: the next change rewrites it
         self.dirty = False
         return warnings
@@ -613,8 +613,11 @@ class ParamStore:
         while (aside := self.path.with_name(f"{self.path.name}.corrupt-{n}")).exists():
             n += 1
         os.rename(self.path, aside)
-        _fsync_dir(self.path.parent)
         self._corrupt_in_place = False
+        try:
+            _fsync_dir(self.path.parent)
+        except OSError:
+            pass  # moved all the same; at worst a crash now brings it back, still corrupt
         return aside.name
 
     def _remove_leftover_temp_files(self) -> None:
