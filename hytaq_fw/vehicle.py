@@ -39,6 +39,7 @@ from .log_structures import ErrorSubsystem
 from .logger import DataFlashLogger
 from .modes import ALL_MODES, Mode, ModeNumber
 from .modes.switch import ModeSwitch
+from .param_checks import ParamCheck
 from .params import ParamDef, ParamStore, ParamTable
 from .scheduler import LoadReport, Scheduler, Task
 from .telemetry import Telemetry
@@ -63,6 +64,12 @@ def all_param_defs(board_defs: Iterable[ParamDef] = ()) -> list[ParamDef]:
     ]
 
 
+def all_param_checks() -> list[ParamCheck]:
+    """Every rule between parameters, from their owners; FLTMODEn against the modes this vehicle has."""
+    return [*motors.CHECKS, *rc.CHECKS, *battery.CHECKS,
+            *rc.mode_checks(cls.number for cls in ALL_MODES)]
+
+
 class Copter(GroundStationFacade):
     """The firmware. Call :meth:`update` once per main loop, after the HAL's samples are fresh.
 
@@ -81,6 +88,7 @@ class Copter(GroundStationFacade):
                  unlogged_params: Iterable[str] = ()) -> None:
         self.hal = hal
         self.params = ParamTable(all_param_defs(board_param_defs))
+        self.params.add_checks(all_param_checks())
         boot_warnings: list[str] = []
         for name, value in (default_overrides or {}).items():
             self.params.set_default(name, value)
@@ -178,9 +186,9 @@ class Copter(GroundStationFacade):
         return self.hal.clock.micros()
 
     def _param_store_poll(self) -> None:
-        warning = self.param_store.poll(self.time_us() * 1e-6)
-        if warning:
-            self.send_text(Severity.ERROR, warning)
+        notice = self.param_store.poll(self.time_us() * 1e-6)
+        if notice is not None:
+            self.send_text(*notice)
 
     def _rc_update(self) -> None:
         """Receiver and overrides; the mode switch acts when it moves to another band."""
@@ -294,6 +302,6 @@ class Copter(GroundStationFacade):
 
     def shutdown(self) -> None:
         """Save the parameters and close the log (exit, reboot)."""
-        self.param_store.flush()
+        self.param_store.close()
         if self._log is not None:
             self._log.close()
