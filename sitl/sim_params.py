@@ -6,7 +6,34 @@ them, and fault injection is a parameter), but only the simulator reads them.
 
 from __future__ import annotations
 
-from hytaq_fw.params import ParamType, param
+from hytaq_fw.params import ParamDef, ParamError, ParamType, param
+
+#: Slowest pacing SIM_SPEEDUP accepts besides 0: at 0.01 one 20 ms loop (the
+#: slowest SCHED_LOOP_RATE) takes 2 s of wall time, still answering the
+#: ground station within a few seconds; slower than that a vehicle only looks
+#: dead.
+SPEEDUP_MIN = 0.01
+SPEEDUP_MAX = 1000.0
+
+
+class SpeedupParamDef(ParamDef):
+    """SIM_SPEEDUP: 0 (as fast as possible) or SPEEDUP_MIN .. SPEEDUP_MAX, nothing between."""
+
+    __slots__ = ()
+
+    def coerce(self, value: object, source: str = "") -> float | int:
+        """As :meth:`ParamDef.coerce`, also refusing 0 < value < SPEEDUP_MIN."""
+        result = ParamDef.coerce(self, value, source)
+        if 0.0 < result < SPEEDUP_MIN:
+            origin = f" (from {source})" if source else ""
+            raise ParamError(f"{self.name}: {result:g} is out of range "
+                             f"(0 or {SPEEDUP_MIN:g} .. {SPEEDUP_MAX:g}){origin}")
+        return result
+
+
+SPEEDUP_PARAM = SpeedupParamDef(
+    "SIM_SPEEDUP", ParamType.REAL32, 1.0, 0.0, SPEEDUP_MAX, "",
+    f"Simulated seconds per wall second: 0 as fast as possible, else {SPEEDUP_MIN:g} .. {SPEEDUP_MAX:g}")
 
 SIM_PARAMS = [
     param("SIM_RATE_HZ", ParamType.INT16, 400, 50, 4000, "Hz", "Physics rate (an integer multiple of SCHED_LOOP_RATE; takes effect at start)"),
@@ -14,7 +41,7 @@ SIM_PARAMS = [
     param("SIM_CRR", ParamType.REAL32, 0.015, 0.0, 0.5, "", "Rolling-resistance coefficient of the ground"),
     param("SIM_WIND_SPD", ParamType.REAL32, 0.0, 0.0, 40.0, "m/s", "Steady wind speed"),
     param("SIM_WIND_DIR", ParamType.REAL32, 0.0, 0.0, 360.0, "deg", "Direction the wind blows from"),
-    param("SIM_SPEEDUP", ParamType.REAL32, 1.0, 0.0, 1000.0, "", "Simulated seconds per wall second (0 as fast as possible)"),
+    SPEEDUP_PARAM,
     param("SIM_XBEE_LOSS", ParamType.REAL32, 0.0, 0.0, 100.0, "%", "Radio frames lost at random"),
 ]
 

@@ -28,6 +28,8 @@ from sitl.sim_params import SIM_PARAMS, WALL_CLOCK_PARAMS
 #: The receiver with no script: sticks centred, throttle down, mode switch low.
 NEUTRAL_RC_US = [1500, 1500, 1000, 1500, 1000, 1500, 1500, 1500] + [0] * 8
 SIM_LOG_PERIOD_US = 40_000
+#: Longest single sleep of the wall-clock pacing (s): how long a signal may wait.
+PACING_SLICE_S = 0.05
 
 
 @dataclass
@@ -73,13 +75,13 @@ class Simulation:
                                     f"{self.substeps * self.loop_rate_hz} Hz")
         self._next_sim_log_us = 0
         self._last_rc_row: list[int] | None = None
-        self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
+        self.sensors.update(self.plant.state, 0, int(v["WENC_CPR"]))
         self._apply_rc(0)
 
     # ------------------------------------------------------------ firmware
     def _boot_firmware(self) -> Copter:
         o = self.options
-        overrides = {"SYSID_THISMAV": o.instance + 1}
+        overrides: dict[str, float] = {"SYSID_THISMAV": o.instance + 1}
         if o.surface_crr is not None:
             overrides["SIM_CRR"] = o.surface_crr
         if o.speedup is not None:
@@ -92,8 +94,8 @@ class Simulation:
         fw.params.add_listener(self._on_param_change)
         if self.radio is not None:
             v = fw.params.values
-            self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
-                                  loss_percent=v["SIM_XBEE_LOSS"])
+            self.radio.set_config(api_mode=int(v["XBEE_API"]), protocol=int(v["XBEE_PROTO"]),
+                                  baud=int(v["XBEE_BAUD"]), loss_percent=v["SIM_XBEE_LOSS"])
         return fw
 
     def _on_param_change(self, name: str, value: float) -> None:
@@ -103,8 +105,8 @@ class Simulation:
         elif name in ("SIM_WIND_SPD", "SIM_WIND_DIR"):
             self.plant.set_wind(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"])
         elif self.radio is not None and name in ("XBEE_API", "XBEE_PROTO", "XBEE_BAUD", "SIM_XBEE_LOSS"):
-            self.radio.set_config(api_mode=v["XBEE_API"], protocol=v["XBEE_PROTO"], baud=v["XBEE_BAUD"],
-                                  loss_percent=v["SIM_XBEE_LOSS"])
+            self.radio.set_config(api_mode=int(v["XBEE_API"]), protocol=int(v["XBEE_PROTO"]),
+                                  baud=int(v["XBEE_BAUD"]), loss_percent=v["SIM_XBEE_LOSS"])
 
     def reboot(self) -> None:
         """Restart the firmware with its stored parameters; the world goes on."""
@@ -143,7 +145,7 @@ class Simulation:
         clock.sim_us += self.loop_us
         now_us = clock.sim_us
         fw = self.firmware
-        self.sensors.update(plant.state, clock.micros(), fw.params.values["WENC_CPR"])
+        self.sensors.update(plant.state, clock.micros(), int(fw.params.values["WENC_CPR"]))
         self._apply_rc(now_us)
         if self.radio is not None:
             self.radio.update(now_us * 1e-6)
@@ -164,7 +166,12 @@ class Simulation:
                      1 if s.on_ground else 0)
 
     def run(self, duration_s: float | None = None, should_stop=lambda: False) -> None:
-        """Step until ``duration_s`` of simulated time, paced at SIM_SPEEDUP."""
+        """Step until ``duration_s`` of simulated time, paced at SIM_SPEEDUP.
+
+        When ahead of the wall clock it sleeps in slices of at most
+        PACING_SLICE_S, asking ``should_stop`` after each, so that a signal
+        stops it at once whatever the speedup.
+        """
         end_us = None if duration_s is None else self.hal.clock.sim_us + int(round(duration_s * 1e6))
         wall0 = time.monotonic()
         sim0 = self.hal.clock.sim_us
@@ -177,9 +184,9 @@ class Simulation:
             if current != speedup:
                 speedup, wall0, sim0 = current, time.monotonic(), self.hal.clock.sim_us
             if speedup > 0:
-                ahead_s = (self.hal.clock.sim_us - sim0) * 1e-6 / speedup - (time.monotonic() - wall0)
-                if ahead_s > 0:
-                    time.sleep(ahead_s)
+                due_s = wall0 + (self.hal.clock.sim_us - sim0) * 1e-6 / speedup
+                while (ahead_s := due_s - time.monotonic()) > 0 and not should_stop():
+                    time.sleep(min(ahead_s, PACING_SLICE_S))
 
     def close(self) -> None:
         """Flush the log and the parameter store."""
