@@ -10,21 +10,30 @@ saving the parameters.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
+import tempfile
 from pathlib import Path
+from typing import NoReturn
 
-from hytaq_fw.params import ParamFileError, ParamTable, parse_param_file
+from hytaq_fw.params import ParamError, ParamFileError, ParamTable, parse_param_file
 from hytaq_fw.vehicle import all_param_defs
 from sitl.endpoints import open_endpoint
 from sitl.plant import PlantModel
 from sitl.radio import XbeeLink, open_station_port
 from sitl.rcfile import RcFileError, load_rc_file
-from sitl.sim_params import SIM_PARAMS
+from sitl.sim_params import SIM_PARAMS, SPEEDUP_MAX, SPEEDUP_MIN, SPEEDUP_PARAM
 from sitl.simulation import SimOptions, Simulation
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent.parent / "params" / "hytaq.parm"
 SURFACES = ("linoleum", "carpet", "turf")
+#: SYSID_THISMAV (at most 255) is the instance + 1.
+MAX_INSTANCE = 254
+#: Home: off the poles (the GPS longitude is not wrapped there), and on the
+#: ground of the Earth, where the barometer's standard atmosphere holds.
+HOME_LAT_MAX_DEG = 89.0
+HOME_ALT_RANGE_M = (-500.0, 9000.0)
 
 
 class UsageError(Exception):
@@ -32,7 +41,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         raise UsageError(message)
 
 
@@ -89,9 +98,48 @@ def _home(text: str) -> tuple[float, float, float, float]:
         lat, lon, alt, hdg = (float(p) for p in parts)
     except ValueError:
         raise UsageError(f"--home {text!r}: expected LAT,LON,ALT,HDG") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise UsageError(f"--home {text!r}: latitude or longitude out of range")
+    if not (-HOME_LAT_MAX_DEG <= lat <= HOME_LAT_MAX_DEG and -180 <= lon <= 180):
+        raise UsageError(f"--home {text!r}: latitude must be within +-{HOME_LAT_MAX_DEG:g} "
+                         "and longitude within +-180 degrees")
+    if not HOME_ALT_RANGE_M[0] <= alt <= HOME_ALT_RANGE_M[1]:
+        raise UsageError(f"--home {text!r}: altitude must be within {HOME_ALT_RANGE_M[0]:g} .. "
+                         f"{HOME_ALT_RANGE_M[1]:g} m")
+    if not -360 <= hdg <= 360:
+        raise UsageError(f"--home {text!r}: heading must be within -360 .. 360 degrees")
     return lat, lon, alt, hdg
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Ranges of the numeric options (NaN and infinities fail every comparison)."""
+    try:
+        SPEEDUP_PARAM.coerce(args.speedup)
+    except ParamError:
+        raise UsageError(f"--speedup {args.speedup:g}: expected 0 (as fast as possible) or "
+                         f"{SPEEDUP_MIN:g} .. {SPEEDUP_MAX:g}") from None
+    if not 0 <= args.instance <= MAX_INSTANCE:
+        raise UsageError(f"--instance {args.instance}: expected 0 .. {MAX_INSTANCE} "
+                         "(SYSID_THISMAV is the instance + 1)")
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: expected an integer >= 0")
+    if args.duration is not None and not 0 <= args.duration < math.inf:
+        raise UsageError(f"--duration {args.duration:g}: expected a finite number of seconds >= 0")
+
+
+def _check_state_dir(state_dir: Path) -> None:
+    """The state directory is a directory we can write (tried with a scratch file)."""
+    if state_dir.exists() and not state_dir.is_dir():
+        raise UsageError(f"--state-dir {state_dir}: not a directory")
+    for name, want_dir in (("eeprom.parm", False), ("logs", True)):
+        entry = state_dir / name
+        if entry.exists() and entry.is_dir() != want_dir:
+            raise UsageError(f"--state-dir {state_dir}: {entry} is not a "
+                             f"{'directory' if want_dir else 'regular file'}")
+    try:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=state_dir):
+            pass
+    except OSError as exc:
+        raise UsageError(f"--state-dir {state_dir}: cannot write there ({exc.strerror or exc})") from None
 
 
 def _check_defaults(paths: list[Path]) -> None:
@@ -110,12 +158,7 @@ def _check_defaults(paths: list[Path]) -> None:
 def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | None]:
     """Check the arguments, open everything; returns the simulation, READY fields and duration."""
     args = _parser().parse_args(argv)
-    if args.instance < 0:
-        raise UsageError("--instance must be >= 0")
-    if args.speedup < 0:
-        raise UsageError("--speedup must be >= 0")
-    if args.duration is not None and args.duration < 0:
-        raise UsageError("--duration must be >= 0")
+    _check_numbers(args)
     offset = 10 * args.instance
     model = PlantModel.load()
     crr = _surface(args.surface, model)
@@ -131,7 +174,7 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
     tcp_url = "tcp:" + ("%s:%d" % _host_port(args.tcp, "--tcp") if args.tcp else _offset("127.0.0.1:5760", offset))
     out_urls = ([] if args.no_out else [_offset("udpout:127.0.0.1:14550", offset)]) + list(args.out)
     state_dir = Path(args.state_dir)
-    state_dir.mkdir(parents=True, exist_ok=True)
+    _check_state_dir(state_dir)
 
     endpoints = []
     try:

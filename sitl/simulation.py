@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,7 +52,7 @@ class SimOptions:
 class Simulation:
     """The whole emulator without its process concerns (arguments, signals, READY)."""
 
-    def __init__(self, options: SimOptions, gcs_ports: list[SerialPort] | None = None,
+    def __init__(self, options: SimOptions, gcs_ports: Sequence[SerialPort] | None = None,
                  radio: XbeeLink | None = None):
         self.options = options
         self.model = PlantModel.load(options.model_path)

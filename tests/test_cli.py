@@ -177,13 +177,82 @@ def test_bad_defaults_file_exits_2_naming_file_and_line(tmp_path):
     assert not (tmp_path / "s" / "eeprom.parm").exists()
 
 
-@pytest.mark.parametrize("args", [
+BAD_ARGUMENTS = [
     ["--speedup", "-1"], ["--surface", "ice"], ["--tcp", "nohost"], ["--xbee", "serial"],
     ["--home", "91,0,0,0"], ["--bogus"], ["--out", "udpout:127.0.0.1:0"],
-], ids=lambda a: " ".join(a))
+    ["--speedup", "nan"], ["--speedup", "inf"], ["--speedup", "1e9"], ["--speedup", "1e-4"],
+    ["-I", "255"], ["-I", "-1"], ["--seed", "-1"],
+    ["--home", "41.8,-87.6,180,inf"], ["--home", "41.8,-87.6,1e300,0"], ["--home", "41,-87,nan,0"],
+    ["--home", "90,0,0,0"], ["--home", "41.8,-87.6,180,1e300"],
+    ["--duration", "nan"], ["--duration", "inf"], ["--duration", "-1"],
+]
+
+
+@pytest.mark.parametrize("args", BAD_ARGUMENTS, ids=lambda a: " ".join(a))
 def test_bad_arguments_exit_2_with_one_line(tmp_path, args):
     done = run(*QUIET, *args, state=tmp_path)
     assert done.returncode == 2, done.stderr
     lines = done.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("hytaq-sitl: error:"), done.stderr
-    assert not (tmp_path / "eeprom.parm").exists()
+    assert done.stdout == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == []   # no store, no log
+
+
+def _state_is_a_file(tmp_path: Path) -> Path:
+    path = tmp_path / "state"
+    path.write_text("not a directory\n")
+    return path
+
+
+def _state_in_proc(tmp_path: Path) -> Path:
+    return Path("/proc/self")   # a directory nobody, root included, may create files in
+
+
+def _store_is_a_directory(tmp_path: Path) -> Path:
+    (tmp_path / "state" / "eeprom.parm").mkdir(parents=True)
+    return tmp_path / "state"
+
+
+def _logs_is_a_file(tmp_path: Path) -> Path:
+    (tmp_path / "state").mkdir()
+    (tmp_path / "state" / "logs").write_text("")
+    return tmp_path / "state"
+
+
+@pytest.mark.parametrize("make_state", [_state_is_a_file, _state_in_proc, _store_is_a_directory, _logs_is_a_file],
+                         ids=["file", "unwritable", "store is a directory", "logs is a file"])
+def test_unusable_state_dir_exits_2_before_anything_runs(tmp_path, make_state):
+    state = make_state(tmp_path)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    done = run(*QUIET, "--duration", "0.1", "--speedup", "0", state=state)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hytaq-sitl: error: --state-dir"), done.stderr
+    assert done.stdout == ""
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes in a read-only directory")
+def test_read_only_state_dir_exits_2(tmp_path):
+    state = tmp_path / "state"
+    state.mkdir()
+    state.chmod(0o555)
+    try:
+        done = run(*QUIET, "--duration", "0.1", "--speedup", "0", state=state)
+    finally:
+        state.chmod(0o755)
+    assert done.returncode == 2 and "--state-dir" in done.stderr, done.stderr
+    assert list(state.iterdir()) == []
+
+
+def test_pty_link_over_someone_elses_symlink_is_refused(tmp_path):
+    mine = tmp_path / "notes.txt"
+    mine.write_text("keep")
+    link = tmp_path / "radio"
+    link.symlink_to(mine)
+    done = run("--no-out", "--tcp", "127.0.0.1:0", "--xbee", f"pty:{link}", "--duration", "0.1",
+               state=tmp_path / "state")
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and str(link) in done.stderr
+    assert link.is_symlink() and os.readlink(link) == str(mine) and mine.read_text() == "keep"
+    assert not (tmp_path / "state" / "eeprom.parm").exists()

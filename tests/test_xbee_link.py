@@ -377,6 +377,27 @@ def test_pty_link_symlink(tmp_path):
     assert (tmp_path / "file").read_text() == "keep"
 
 
+@pytest.mark.parametrize("target", ["file", "/dev/null", "/dev/ptmx", "missing"])
+def test_pty_link_keeps_a_symlink_that_is_not_a_stale_pty(tmp_path, target):
+    (tmp_path / "file").write_text("keep")
+    link_path = tmp_path / "xbee"
+    link_path.symlink_to(target if target.startswith("/") else tmp_path / target)
+    before = os.readlink(link_path)
+    with pytest.raises(ValueError, match="symlink"):
+        open_station_port(f"pty:{link_path}")
+    assert os.readlink(link_path) == before and (tmp_path / "file").read_text() == "keep"
+
+
+def test_pty_link_replaces_a_stale_link_to_a_closed_pty(tmp_path):
+    link_path = tmp_path / "xbee"
+    link_path.symlink_to("/dev/pts/999999")   # what a run killed with -9 leaves
+    port = open_station_port(f"pty:{link_path}")
+    try:
+        assert link_path.resolve() == Path(port.device)
+    finally:
+        port.close()
+
+
 def test_record_error_is_value_error():
     assert issubclass(RecordError, ValueError)
 

@@ -50,8 +50,8 @@ class PtyPort:
     Parameters
     ----------
     link : str or None
-        Also create a symlink at this path (an existing symlink is replaced;
-        any other file there is an error).
+        Also create a symlink at this path. A dangling symlink into /dev/pts/
+        there (left by a killed run) is replaced; anything else is an error.
     """
 
     def __init__(self, link: str | None = None) -> None:
@@ -62,7 +62,7 @@ class PtyPort:
         finally:
             os.close(slave)
         os.set_blocking(self._master, False)
-        self._link = None
+        self._link: Path | None = None
         if link:
             try:
                 self._make_link(Path(link))
@@ -75,7 +75,17 @@ class PtyPort:
         self.bytes_discarded = 0
 
     def _make_link(self, path: Path) -> None:
+        """Symlink `path` to the pty; only a dangling link into /dev/pts/ is replaced.
+
+        That is what a run killed before it could clean up leaves behind;
+        anything else at `path` (a file, a link that resolves, a link
+        elsewhere, possibly another emulator's live pty) is not ours to delete.
+        """
         if path.is_symlink():
+            target = os.readlink(path)
+            if not (target.startswith("/dev/pts/") and not path.exists()):
+                raise ValueError(f"--xbee pty:{path}: {path} is a symlink to {target}, "
+                                 "not a stale one to a closed pty")
             path.unlink()
         elif path.exists():
             raise ValueError(f"--xbee pty:{path}: {path} exists and is not a symlink")

@@ -120,7 +120,7 @@ class StationModule:
         self.protocol = protocol
         self.registers = _registers(protocol)
         self.values = {
-            name: reg.default if reg.width == 0 else reg.default.to_bytes(reg.width, "big")
+            name: reg.default if isinstance(reg.default, bytes) else reg.default.to_bytes(reg.width, "big")
             for name, reg in self.registers.items()
         }
         self.queued.clear()
