@@ -1,5 +1,7 @@
 """API frame encoding and the resynchronising parser, checked against digi-xbee."""
 
+import sys
+
 import pytest
 from digi.xbee.models.address import XBee16BitAddress, XBee64BitAddress
 from digi.xbee.models.mode import OperatingMode
@@ -119,3 +121,67 @@ def test_escaped_parser_always_recovers(junk, cut):
 
 def frame_data_of(frame):
     return bytes(XBeeAPIPacket.unescape_data(frame)[3:-1])
+
+
+def _lines_per_byte(escaped, stream, chunk):
+    """Python lines the parser runs per input byte (a count of work, not of time)."""
+    parser = af.FrameParser(escaped)
+    count = 0
+
+    def trace(frame, event, arg):
+        if frame.f_code.co_filename != af.__file__:
+            return None
+
+        def line(frame, event, arg):
+            nonlocal count
+            if event == "line":
+                count += 1
+            return line
+        return line
+
+    previous = sys.gettrace()
+    sys.settrace(trace)
+    try:
+        for i in range(0, len(stream), chunk):
+            parser.feed(stream[i:i + chunk])
+    finally:
+        sys.settrace(previous)
+    return count / len(stream)
+
+
+FLOODS = {
+    # Delimiters claiming 300-byte frames every 3 bytes: each one used to
+    # rescan the 300 bytes behind it.
+    "long claims": b"\x7e\x01\x2c" * 2000,
+    "delimiters": b"\x7e" * 6000,
+    "escapes": b"\x7e\x00\x10" + b"\x7d" * 6000,
+    "good frames": af.encode_frame(bytes(range(0x70, 0x90)), False) * 150,
+}
+
+
+@pytest.mark.parametrize("escaped", [False, True])
+@pytest.mark.parametrize("chunk", [1, 64, 4096])
+@pytest.mark.parametrize("flood", FLOODS.values(), ids=FLOODS.keys())
+def test_parser_work_is_linear_in_the_bytes(escaped, chunk, flood):
+    assert _lines_per_byte(escaped, flood, chunk) < 60
+
+
+_PIECES = st.sampled_from([af.encode_frame(GOOD, False), af.encode_frame(GOOD, True), b"\x7e", b"\x7d",
+                           b"\x7e\x01\x2c", b"\x7e\x00\x04", b"\x00", b"\xff"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(pieces=st.lists(st.one_of(_PIECES, st.binary(max_size=8)), max_size=30),
+       cuts=st.lists(st.integers(0, 300), max_size=8), escaped=st.booleans())
+def test_how_bytes_are_split_into_feeds_changes_nothing(pieces, cuts, escaped):
+    stream = b"".join(pieces)
+    whole = af.FrameParser(escaped)
+    frames = whole.feed(stream) + whole.expire(1.0)
+    split = af.FrameParser(escaped)
+    got = []
+    last = 0
+    for cut in sorted(cuts) + [len(stream)]:
+        got += split.feed(stream[last:cut])
+        last = max(last, cut)
+    got += split.expire(1.0)
+    assert got == frames and split.drops == whole.drops

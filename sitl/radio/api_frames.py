@@ -9,6 +9,7 @@ A frame is ``7E | length (u16 BE) | frame data | checksum`` with checksum
 from __future__ import annotations
 
 import struct
+from itertools import accumulate
 
 START = 0x7E
 ESCAPE = 0x7D
@@ -123,6 +124,11 @@ class FrameParser:
     inside it, or when :meth:`expire` is called with no byte received for
     `gap_s` seconds while a frame is incomplete (the only way in API mode 1).
 
+    The work is linear in the bytes received: in API mode 2 a raw 0x7E only
+    ever starts a frame, so each byte is read once; in API mode 1, where a
+    delimiter may sit inside a frame, each candidate delimiter is checked in
+    constant time from running sums of the bytes.
+
     Parameters
     ----------
     escaped : bool
@@ -132,97 +138,196 @@ class FrameParser:
     """
 
     def __init__(self, escaped: bool = True, gap_s: float = 0.25) -> None:
-        self.escaped = escaped
+        self._escaped = escaped
         self.gap_s = gap_s
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.frames_ok = 0
-        self._raw = bytearray()     # raw bytes of the frame in progress, from 7E
-        self._data = bytearray()    # unescaped length + frame data + checksum
+        # Unconsumed raw bytes; when not empty, _buf[0] is the delimiter of
+        # the frame in progress. _sums[i] is sum(_buf[:i]).
+        self._buf = bytearray()
+        self._sums = [0]
+        self._covered = 0           # API 1: _buf[:_covered] lies in a dropped frame (not garbage)
+        self._data = bytearray()    # API 2: unescaped length + frame data + checksum so far
+        self._raw_i = 1             # API 2: next raw byte of _buf to unescape
         self._escape_next = False
         self._last_byte_s = 0.0
 
     @property
+    def escaped(self) -> bool:
+        """API mode 2 (True) or 1 (False)."""
+        return self._escaped
+
+    @escaped.setter
+    def escaped(self, escaped: bool) -> None:
+        if escaped != self._escaped:
+            self._escaped = escaped
+            self._restart_frame()
+
+    @property
     def in_frame(self) -> bool:
         """A frame has started and is not complete yet."""
-        return bool(self._raw)
+        return bool(self._buf)
 
     def reset(self) -> None:
         """Forget any frame in progress without counting it (e.g. new stream)."""
-        self._raw.clear()
+        self._buf.clear()
+        self._sums = [0]
+        self._covered = 0
+        self._restart_frame()
+
+    def _restart_frame(self) -> None:
         self._data.clear()
+        self._raw_i = 1
         self._escape_next = False
 
     def expire(self, now_s: float) -> list[bytes]:
         """Drop an incomplete frame idle for `gap_s`; returns frames found behind it."""
-        if self._raw and now_s - self._last_byte_s >= self.gap_s:
-            return self._drop("truncated")
-        return []
+        if not self._buf or now_s - self._last_byte_s < self.gap_s:
+            return []
+        self.drops["truncated"] += 1
+        self._restart_frame()
+        if not self._escaped:
+            self._covered = len(self._buf)
+            return self._parse_plain(1)
+        # Behind the delimiter, up to the next one, is the dropped frame.
+        nxt = self._buf.find(START, 1)
+        if nxt < 0:
+            self.reset()
+            return []
+        self._consume(nxt)
+        return self._parse_escaped()
 
     def feed(self, data: bytes, now_s: float = 0.0) -> list[bytes]:
         """Parse `data` (received at `now_s`); returns the new frames' data."""
-        if data:
-            self._last_byte_s = now_s
-        return self._scan(data, count_garbage=True)
+        if not data:
+            return []
+        self._last_byte_s = now_s
+        self._buf += data
+        sums = accumulate(data, initial=self._sums[-1])
+        next(sums)
+        self._sums.extend(sums)
+        return self._parse_escaped() if self._escaped else self._parse_plain(0)
 
-    def _scan(self, data: bytes, count_garbage: bool) -> list[bytes]:
-        """Run the state machine over `data`."""
+    def _consume(self, n: int) -> None:
+        """Forget the first `n` raw bytes."""
+        if n >= len(self._buf):
+            self._buf.clear()
+            self._sums = [0]
+            self._covered = 0
+        elif n:
+            del self._buf[:n]
+            del self._sums[:n]
+            self._covered = max(0, self._covered - n)
+
+    def _garbage(self, start: int, end: int) -> None:
+        """Count _buf[start:end] as garbage, except what lies in a dropped frame."""
+        n = end - max(start, self._covered)
+        if n > 0:
+            self.drops["garbage"] += n
+
+    def _parse_plain(self, pos: int) -> list[bytes]:
+        """API mode 1: try each delimiter from `pos` by its length and checksum."""
         frames: list[bytes] = []
-        raw = self._raw
-        buf = self._data
-        i = 0
-        n = len(data)
-        while i < n:
-            if not raw:
-                # Hunting for a delimiter.
-                j = data.find(b"\x7e", i)
-                if j < 0:
-                    if count_garbage:
-                        self.drops["garbage"] += n - i
-                    break
-                if count_garbage:
-                    self.drops["garbage"] += j - i
-                raw.append(START)
-                i = j + 1
+        buf = self._buf
+        sums = self._sums
+        n = len(buf)
+        while pos < n:
+            start = buf.find(START, pos)
+            if start < 0:
+                self._garbage(pos, n)
+                pos = n
+                break
+            self._garbage(pos, start)
+            pos = start
+            if n < start + 3:
+                break
+            length = (buf[start + 1] << 8) | buf[start + 2]
+            if not 0 < length <= MAX_FRAME_DATA:
+                self.drops["bad_length"] += 1
+                self._covered = max(self._covered, start + 3)
+                pos = start + 1
                 continue
-            b = data[i]
-            i += 1
-            if self.escaped:
-                if b == START:
-                    # A raw delimiter can only start a frame: this one was
-                    # cut. Drop it, then read the 7E again as a new start.
-                    frames += self._drop("truncated")
-                    i -= 1
-                    continue
-                raw.append(b)
-                if self._escape_next:
-                    self._escape_next = False
-                    b ^= 0x20
-                    if b not in _NEEDS_ESCAPE:
-                        frames += self._drop("bad_escape")
-                        continue
-                elif b == ESCAPE:
-                    self._escape_next = True
-                    continue
+            end = start + 3 + length      # index of the checksum
+            if n <= end:
+                break
+            if 0xFF - ((sums[end] - sums[start + 3]) & 0xFF) == buf[end]:
+                frames.append(bytes(buf[start + 3:end]))
+                self.frames_ok += 1
+                pos = end + 1
+                self._covered = max(self._covered, pos)
             else:
-                raw.append(b)
-            buf.append(b)
-            if len(buf) == 2:
-                if not 0 < _U16.unpack(buf)[0] <= MAX_FRAME_DATA:
-                    frames += self._drop("bad_length")
-                continue
-            if len(buf) > 2 and len(buf) == _U16.unpack_from(buf)[0] + 3:
-                frame_data = bytes(buf[2:-1])
-                if checksum(frame_data) == buf[-1]:
-                    self.frames_ok += 1
-                    self.reset()
-                    frames.append(frame_data)
-                else:
-                    frames += self._drop("checksum")
+                self.drops["checksum"] += 1
+                self._covered = max(self._covered, end + 1)
+                pos = start + 1
+        self._consume(pos)
         return frames
 
-    def _drop(self, reason: str) -> list[bytes]:
-        """Count a dropped frame and rescan what followed its delimiter."""
-        self.drops[reason] += 1
-        rest = bytes(self._raw[1:])
-        self.reset()
-        return self._scan(rest, count_garbage=False)
+    def _parse_escaped(self) -> list[bytes]:
+        """API mode 2: unescape the frame in progress; a raw 0x7E cuts it."""
+        frames: list[bytes] = []
+        buf = self._buf
+        data = self._data
+        while buf:
+            if buf[0] != START:
+                start = buf.find(START)
+                if start < 0:
+                    self.drops["garbage"] += len(buf)
+                    self._consume(len(buf))
+                    break
+                self.drops["garbage"] += start
+                self._consume(start)
+                self._restart_frame()
+            n = len(buf)
+            i = self._raw_i
+            outcome = ""
+            while i < n:
+                if self._escape_next:
+                    b = buf[i]
+                    if b == START:
+                        outcome = "truncated"
+                        break
+                    self._escape_next = False
+                    i += 1
+                    b ^= 0x20
+                    if b not in _NEEDS_ESCAPE:
+                        outcome = "bad_escape"
+                        break
+                    data.append(b)
+                else:
+                    have = len(data)
+                    need = 2 - have if have < 2 else ((data[0] << 8) | data[1]) + 3 - have
+                    stop = min(n, i + need)
+                    cut = buf.find(START, i, stop)
+                    esc = buf.find(ESCAPE, i, stop if cut < 0 else cut)
+                    run_end = esc if esc >= 0 else (cut if cut >= 0 else stop)
+                    data += buf[i:run_end]
+                    i = run_end
+                    if esc >= 0:
+                        self._escape_next = True
+                        i += 1
+                    elif cut >= 0:
+                        outcome = "truncated"
+                        break
+                have = len(data)
+                if have == 2 and not 0 < ((data[0] << 8) | data[1]) <= MAX_FRAME_DATA:
+                    outcome = "bad_length"
+                    break
+                if have > 2 and have == ((data[0] << 8) | data[1]) + 3:
+                    frame_data = bytes(data[2:-1])
+                    if checksum(frame_data) == data[-1]:
+                        frames.append(frame_data)
+                        self.frames_ok += 1
+                        outcome = "ok"
+                    else:
+                        outcome = "checksum"
+                    break
+            if not outcome:
+                self._raw_i = i       # incomplete: wait for more bytes
+                break
+            if outcome != "ok":
+                self.drops[outcome] += 1
+            # After a complete or dropped frame, hunt from where it stopped
+            # (a cut frame's raw 0x7E starts the next one).
+            self._consume(i)
+            self._restart_frame()
+        return frames
