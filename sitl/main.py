@@ -241,6 +241,8 @@ def _summary(sim: Simulation) -> str:
         r = sim.radio.stats
         bad = ", ".join(f"{k} {v}" for k, v in r["bad_frames"].items() if v) or "none"
         lines.append(f"  radio: {r['records_sent']} records sent, {r['records_dropped_full']} dropped (link full), "
-                     f"{r['records_lost']} lost on the air; {r['tx_requests']} station transmit requests, "
-                     f"{r['at_commands']} AT commands; bad input: {bad}")
+                     f"{r['records_lost']} lost on the air; {r['tx_requests']} station transmit requests "
+                     f"({r['to_vehicle_dropped_bytes']} bytes dropped, vehicle buffer full), "
+                     f"{r['at_commands']} AT commands, {r['replies_dropped']} replies dropped (link full); "
+                     f"bad input: {bad}")
     return "\n".join(lines)

@@ -29,19 +29,23 @@ class FakePort:
     """An in-memory station port with a host attached."""
 
     name = "fake"
+    pending_bytes = 0
 
     def __init__(self):
         self.to_module = bytearray()
         self.from_module = bytearray()
         self.connection_count = 1
 
-    def read(self):
-        data = bytes(self.to_module)
-        self.to_module.clear()
+    def read(self, max_bytes):
+        data = bytes(self.to_module[:max_bytes])
+        del self.to_module[:max_bytes]
         return data
 
     def write(self, data):
         self.from_module += data
+
+    def flush(self):
+        pass
 
     def take(self):
         data = bytes(self.from_module)
@@ -456,16 +460,20 @@ class _CapturePort:
 
     name = "capture"
     connection_count = 1
+    pending_bytes = 0
     connected = True
 
     def __init__(self) -> None:
         self.data = bytearray()
 
-    def read(self) -> bytes:
+    def read(self, max_bytes: int) -> bytes:
         return b""
 
     def write(self, data: bytes) -> None:
         self.data += data
+
+    def flush(self) -> None:
+        pass
 
     def close(self) -> None:
         pass
@@ -491,3 +499,83 @@ def test_monitor_counts_the_records_a_full_link_dropped():
     assert monitor.records == 501 - dropped and monitor.bad_records == 0
     assert monitor.missed_records == dropped
     assert f"{dropped} missed (sequence gaps)" in monitor.summary()
+
+
+def test_transmit_request_flood_is_bounded():
+    """A host that sends without pause: the input waits, the vehicle's buffer and the replies are bounded."""
+    bench = Bench(baud=57600)
+    request = bytes((0x00, 0x01)) + bytes.fromhex("0013A20040C0FFED") + b"\x00" + bytes(100)
+    frame = af.encode_frame(request, True)
+    bench.port.to_module += frame * 1000
+    most_queued = 0
+    for _ in range(10):
+        bench.run(1.0)
+        most_queued = max(most_queued, bench.link.queued_bytes)
+    stats = bench.link.stats
+    # 10 s of a 57600-baud line carry about 500 of these 115-byte requests.
+    assert 450 <= stats["tx_requests"] <= 10 * 5760 * 1.01 / len(frame)
+    assert len(bench.port.to_module) >= 400 * len(frame)        # the rest waits for the line
+    assert len(bench.link.vehicle_uart.read()) == 512            # the UART's receive buffer, full
+    assert stats["to_vehicle_dropped_bytes"] == stats["tx_requests"] * 100 - 512
+    assert most_queued <= bench.link.buffer_bytes + bench.link.reply_buffer_bytes
+
+
+def test_input_is_read_at_the_serial_rate():
+    bench = Bench(baud=9600)
+    bench.port.to_module += af.encode_frame(at(0, "NI"), True) * 100_000   # frame id 0: no replies
+    bench.run(2.0)
+    taken = 800_000 - len(bench.port.to_module)
+    assert 2 * 960 * 0.98 <= taken <= 2 * 960 + 960 * 0.05
+    assert bench.link.stats["at_commands"] == taken // 8
+
+
+def test_at_flood_does_not_starve_records():
+    bench = Bench(baud=57600)
+    query = af.encode_frame(at(1, "NI"), True)     # each answer is longer than its question
+    seq = [0]
+
+    def record():
+        if len(bench.port.to_module) < 4096:
+            bench.port.to_module += query * 512
+        assert bench.link.vehicle_uart.write(pack_record(seq=seq[0])) == 38
+        seq[0] += 1
+
+    bench.run(5.0, record_hz=10, on_record=record)
+    bench.port.to_module.clear()                        # the flood stops; the line drains
+    bench.run(0.5)
+    pkts = split(bench.port.take(), 2)
+    seqs = [unpack_record(bytes(p.rf_data))["seq"] for p in pkts if p.get_frame_type_value() == 0x80]
+    replies = [p for p in pkts if p.get_frame_type_value() == 0x88]
+    assert seqs == list(range(50))                      # every record, in order
+    stats = bench.link.stats
+    assert len(replies) > 1000 and stats["replies_dropped"] > 500
+    assert stats["records_dropped_full"] == 0
+    assert bench.link.queued_bytes <= bench.link.buffer_bytes + bench.link.reply_buffer_bytes
+
+
+def test_a_slow_pty_reader_gets_whole_frames():
+    port = open_station_port("pty")
+    fd = os.open(port.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    try:
+        link = XbeeLink(port, api_mode=1, baud=115200)
+        t = 0.0
+        received = b""
+        for k in range(4000):
+            link.vehicle_uart.write(pack_record(seq=k & 0xFFFF, encoder_count=k))
+            t += 0.01
+            link.update(t)
+            if k >= 3000 and k % 10 == 0:       # asleep for 30 s, then reads now and then
+                received += _read_until_quiet(fd, 0.0)
+        for _ in range(100):
+            t += 0.01
+            link.update(t)
+        received += _read_until_quiet(fd)
+        pkts = split(received, 1)                  # every frame whole, back to back
+        records = [unpack_record(bytes(p.rf_data)) for p in pkts if p.get_frame_type_value() == 0x80]
+        assert len(records) == link.stats["records_sent"]
+        assert link.stats["records_dropped_full"] > 1000
+        counts = [r["encoder_count"] for r in records]
+        assert counts == sorted(counts) and counts[-1] == 3999
+    finally:
+        os.close(fd)
+        port.close()

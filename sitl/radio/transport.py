@@ -4,6 +4,13 @@ Every port is non-blocking and survives its host coming and going: bytes
 written while no host is attached are discarded (a serial line with nobody
 listening), and ``connection_count`` goes up each time a host attaches, which
 is when the module greets it with a modem-status frame.
+
+``read(max_bytes)`` takes at most what the serial line carried since the last
+call; the rest waits in the kernel (the pty or socket buffer), which in the
+end stops the host writing, as flow control would. What a host does not read
+is never cut: bytes the kernel cannot take yet wait in :attr:`pending_bytes`
+and go first at the next :meth:`flush`, and the radio starts no new frame
+while any wait (whole frames or none).
 """
 
 from __future__ import annotations
@@ -15,8 +22,36 @@ import socket
 import termios
 import tty
 from pathlib import Path
+from typing import Protocol
 
 _READ_CHUNK = 4096
+# Bytes a port keeps for a host that is slow to read: far more than the one
+# frame the radio may have started (it starts no other while any wait); only
+# a writer that ignores pending_bytes reaches it, and then loses whole writes.
+_PENDING_MAX = 4096
+
+
+class StationPort(Protocol):
+    """What the radio needs of the station's serial interface."""
+
+    name: str
+    connection_count: int
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes written that the host has not taken yet."""
+
+    def read(self, max_bytes: int) -> bytes:
+        """At most `max_bytes` from the host, without waiting."""
+
+    def write(self, data: bytes) -> None:
+        """Send `data` to the host."""
+
+    def flush(self) -> None:
+        """Send what waits, as far as the host takes it."""
+
+    def close(self) -> None:
+        """Release the port."""
 
 
 class NullPort:
@@ -26,14 +61,18 @@ class NullPort:
     connection_count = 0
     connected = False
     bytes_discarded = 0
+    pending_bytes = 0
 
-    def read(self) -> bytes:
+    def read(self, max_bytes: int = _READ_CHUNK) -> bytes:
         """Nothing ever arrives."""
         return b""
 
     def write(self, data: bytes) -> None:
         """Discard `data`."""
         self.bytes_discarded += len(data)
+
+    def flush(self) -> None:
+        """Nothing waits."""
 
     def close(self) -> None:
         """Nothing to release."""
@@ -73,6 +112,7 @@ class PtyPort:
         self.connected = False
         self.connection_count = 0
         self.bytes_discarded = 0
+        self._pending = bytearray()
 
     def _make_link(self, path: Path) -> None:
         """Symlink `path` to the pty; only a dangling link into /dev/pts/ is replaced.
@@ -92,45 +132,58 @@ class PtyPort:
         path.symlink_to(self.device)
         self._link = path
 
-    def read(self) -> bytes:
-        """Bytes from the host; also notices it attaching or leaving."""
-        chunks = []
-        while True:
-            try:
-                chunk = os.read(self._master, _READ_CHUNK)
-            except BlockingIOError:
-                self._set_connected(True)
-                break
-            except OSError as exc:
-                if exc.errno != errno.EIO:
-                    raise
-                self._set_connected(False)
-                break
-            if not chunk:
-                break
-            chunks.append(chunk)
-        return b"".join(chunks)
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes written that the host has not taken yet."""
+        return len(self._pending)
 
-    def write(self, data: bytes) -> None:
-        """Send `data` to the host; what it cannot take is lost, as on a UART."""
-        if not self.connected:
-            self.bytes_discarded += len(data)
-            return
+    def read(self, max_bytes: int = _READ_CHUNK) -> bytes:
+        """At most `max_bytes` from the host; also notices it attaching or leaving."""
+        if max_bytes <= 0:
+            return b""
         try:
-            n = os.write(self._master, data)
+            data = os.read(self._master, max_bytes)
         except BlockingIOError:
-            n = 0
+            self._set_connected(True)
+            return b""
         except OSError as exc:
             if exc.errno != errno.EIO:
                 raise
             self._set_connected(False)
-            n = 0
-        self.bytes_discarded += len(data) - n
+            return b""
+        if data:
+            self._set_connected(True)
+        return data
+
+    def write(self, data: bytes) -> None:
+        """Send `data` to the host; with no host attached it is lost, as on a UART."""
+        if not self.connected or len(self._pending) + len(data) > _PENDING_MAX:
+            self.bytes_discarded += len(data)
+            return
+        self._pending += data
+        self.flush()
+
+    def flush(self) -> None:
+        """Hand the kernel what it can take of the pending bytes."""
+        if not self._pending:
+            return
+        try:
+            n = os.write(self._master, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            self._set_connected(False)
+            return
+        del self._pending[:n]
 
     def _set_connected(self, connected: bool) -> None:
         if connected and not self.connected:
             self.connection_count += 1
         elif not connected and self.connected:
+            self.bytes_discarded += len(self._pending)
+            self._pending.clear()
             self._reset_line()
         self.connected = connected
 
@@ -187,6 +240,7 @@ class TcpServerPort:
         self._client: socket.socket | None = None
         self.connection_count = 0
         self.bytes_discarded = 0
+        self._pending = bytearray()
 
     @property
     def connected(self) -> bool:
@@ -203,45 +257,57 @@ class TcpServerPort:
         self._client = client
         self.connection_count += 1
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes written that the host has not taken yet."""
+        return len(self._pending)
+
     def _drop_client(self) -> None:
         if self._client is not None:
             self._client.close()
             self._client = None
+        self.bytes_discarded += len(self._pending)
+        self._pending.clear()
 
-    def read(self) -> bytes:
-        """Bytes from the host; accepts a waiting host when none is attached."""
+    def read(self, max_bytes: int = _READ_CHUNK) -> bytes:
+        """At most `max_bytes` from the host; accepts a waiting host when none is attached."""
         if self._client is None:
             self._accept()
             if self._client is None:
                 return b""
-        chunks = []
-        while True:
-            try:
-                chunk = self._client.recv(_READ_CHUNK)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self._drop_client()
-                break
-            if not chunk:
-                self._drop_client()
-                break
-            chunks.append(chunk)
-        return b"".join(chunks)
-
-    def write(self, data: bytes) -> None:
-        """Send `data`; what the host's socket cannot take is lost."""
-        if self._client is None:
-            self.bytes_discarded += len(data)
-            return
+        if max_bytes <= 0:
+            return b""
         try:
-            n = self._client.send(data)
+            data = self._client.recv(max_bytes)
         except (BlockingIOError, InterruptedError):
-            n = 0
+            return b""
         except OSError:
             self._drop_client()
-            n = 0
-        self.bytes_discarded += len(data) - n
+            return b""
+        if not data:
+            self._drop_client()
+        return data
+
+    def write(self, data: bytes) -> None:
+        """Send `data`; with no host attached it is lost."""
+        if self._client is None or len(self._pending) + len(data) > _PENDING_MAX:
+            self.bytes_discarded += len(data)
+            return
+        self._pending += data
+        self.flush()
+
+    def flush(self) -> None:
+        """Hand the socket what it can take of the pending bytes."""
+        if not self._pending or self._client is None:
+            return
+        try:
+            n = self._client.send(self._pending)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop_client()
+            return
+        del self._pending[:n]
 
     def close(self) -> None:
         """Close the client and the server socket."""

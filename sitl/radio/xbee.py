@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.radio import api_frames as af
+from sitl.radio.transport import StationPort
 
 # Hardware and firmware versions reported by HV/VR (digi-xbee picks the
 # protocol from them): XBee Series 1 802.15.4, XBee ZB router API.
@@ -41,6 +42,10 @@ AT_INVALID_PARAMETER = 3
 
 # A reply never leaves sooner than this after its request ended (XBEE.md).
 REPLY_DELAY_S = 0.001
+
+# Bytes from the host are read at the serial rate, with at most this much of
+# the line's time saved up between two updates (the rest waits in the kernel).
+INPUT_BURST_S = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,11 +248,18 @@ class StationModule:
 
 
 class VehicleUart:
-    """The vehicle module's UART as the firmware sees it (hal.SerialPort)."""
+    """The vehicle module's UART as the firmware sees it (hal.SerialPort).
 
-    def __init__(self, link: XbeeLink) -> None:
+    What the station sends waits in a receive buffer of `rx_buffer_bytes`
+    until the firmware reads it; bytes that arrive when it is full are
+    dropped and counted in :attr:`rx_dropped_bytes`, as a UART overruns.
+    """
+
+    def __init__(self, link: XbeeLink, rx_buffer_bytes: int = 512) -> None:
         self._link = link
         self._rx = bytearray()
+        self.rx_buffer_bytes = rx_buffer_bytes
+        self.rx_dropped_bytes = 0
 
     def write(self, data: bytes) -> int:
         """Send `data` as one radio packet; 0 if the radio dropped it (full)."""
@@ -260,6 +272,14 @@ class VehicleUart:
         data = bytes(self._rx)
         self._rx.clear()
         return data
+
+    def _receive(self, data: bytes | bytearray) -> None:
+        """Bytes from the station's radio; what does not fit is lost."""
+        room = self.rx_buffer_bytes - len(self._rx)
+        if len(data) > room:
+            self.rx_dropped_bytes += len(data) - max(0, room)
+            data = data[:max(0, room)]
+        self._rx += data
 
 
 class XbeeLink:
@@ -280,33 +300,49 @@ class XbeeLink:
     seed : int
         Seed of the loss generator.
     buffer_bytes : int
-        Station serial transmit buffer: a packet that does not fit on top of
-        what is still waiting for the serial line is dropped whole.
+        Station serial transmit buffer for vehicle records: a record that
+        does not fit on top of the records still waiting for the serial line
+        is dropped whole.
+    reply_buffer_bytes : int
+        The same for the module's replies to the host (AT responses, transmit
+        status): a host that asks faster than the line answers loses replies,
+        counted, and never the records' place.
 
     The simulator calls :meth:`update` every loop with the simulated time;
     the firmware writes each record with one ``vehicle_uart.write()``.
     Packets written between two updates leave at the time of the earlier one.
+    Records and replies take turns on the serial line when both wait, so
+    neither starves the other; the modem-status greeting goes first.
     """
 
-    def __init__(self, station_port, api_mode: int = 2, protocol: int = 0,
+    def __init__(self, station_port: StationPort, api_mode: int = 2, protocol: int = 0,
                  baud: int = 57600, loss_percent: float = 0.0, seed: int = 0,
-                 buffer_bytes: int = 256) -> None:
+                 buffer_bytes: int = 256, reply_buffer_bytes: int = 512) -> None:
         self.port = station_port
         self.module = StationModule(api_mode, protocol, baud)
         self.loss_percent = 0.0
         self.buffer_bytes = buffer_bytes
+        self.reply_buffer_bytes = reply_buffer_bytes
         self.vehicle_uart = VehicleUart(self)
         self._rng = np.random.default_rng(seed)
         self._parser = af.FrameParser(escaped=api_mode == 2)
         self._now_s = 0.0
+        self._input_s = 0.0         # simulated time up to which the input credit is counted
+        self._input_credit = 0.0    # bytes the serial line has carried in and not yet read
         self._line_free_s = 0.0     # when the station serial line is next idle
-        self._queue: deque[list] = deque()   # [encoded frame, ready_s, is_record]
-        self._head_sent = 0         # bytes of the queue head already sent
-        self._queued_bytes = 0      # unsent bytes in the queue
+        self._greeting: bytes | None = None                # modem status, before anything else
+        self._records: deque[tuple[bytes, float]] = deque()   # (encoded frame, ready_s)
+        self._replies: deque[tuple[bytes, float]] = deque()
+        self._record_bytes = 0      # unsent bytes of queued records (the head's included)
+        self._reply_bytes = 0
+        self._head = b""            # the frame on the line, partly sent
+        self._head_sent = 0
+        self._head_is_record = False
         self._connections_seen = 0
         self.records_sent = 0
         self.records_dropped_full = 0
         self.records_lost = 0
+        self.replies_dropped = 0
         self.set_config(api_mode=api_mode, protocol=protocol, baud=baud,
                         loss_percent=loss_percent)
 
@@ -318,7 +354,8 @@ class XbeeLink:
     @property
     def queued_bytes(self) -> int:
         """Bytes still waiting for the station serial line."""
-        return self._queued_bytes
+        greeting = len(self._greeting) if self._greeting else 0
+        return self._record_bytes + self._reply_bytes + greeting
 
     @property
     def baud(self) -> int:
@@ -343,7 +380,7 @@ class XbeeLink:
 
     @property
     def stats(self) -> dict:
-        """Counters: records, station requests and dropped input by reason."""
+        """Counters: records, replies, station requests and dropped input by reason."""
         module = self.module
         bad = dict(self._parser.drops)
         bad["short"] = module.short_frames
@@ -352,10 +389,12 @@ class XbeeLink:
             "records_sent": self.records_sent,
             "records_dropped_full": self.records_dropped_full,
             "records_lost": self.records_lost,
+            "replies_dropped": self.replies_dropped,
             "tx_requests": module.tx_requests,
+            "to_vehicle_dropped_bytes": self.vehicle_uart.rx_dropped_bytes,
             "at_commands": module.at_commands,
             "bad_frames": bad,
-            "connections": getattr(self.port, "connection_count", 0),
+            "connections": self.port.connection_count,
         }
 
     def _send_record(self, payload: bytes) -> int:
@@ -366,37 +405,36 @@ class XbeeLink:
             self.records_lost += 1
             return len(payload)
         frame = af.encode_frame(self.module.rx_frame_data(payload), self.module.api_mode == 2)
-        if self._queued_bytes + len(frame) > self.buffer_bytes:
+        if self._record_bytes + len(frame) > self.buffer_bytes:
             self.records_dropped_full += 1
             return 0
-        self._enqueue(frame, self._now_s, True)
+        self._records.append((frame, self._now_s))
+        self._record_bytes += len(frame)
         return len(payload)
 
-    def _enqueue(self, frame: bytes, ready_s: float, is_record: bool,
-                 front: bool = False) -> None:
-        """Put an encoded frame on the station serial line's queue."""
-        self._queued_bytes += len(frame)
-        item = [frame, ready_s, is_record]
-        if front and self._head_sent == 0:
-            self._queue.appendleft(item)
-        elif front:
-            self._queue.insert(1, item)
-        else:
-            self._queue.append(item)
+    def _reply(self, frame: bytes, ready_s: float) -> None:
+        """Queue one reply for the host, or drop it whole."""
+        if self._reply_bytes + len(frame) > self.reply_buffer_bytes:
+            self.replies_dropped += 1
+            return
+        self._replies.append((frame, ready_s))
+        self._reply_bytes += len(frame)
 
     def update(self, now_s: float) -> None:
         """Advance the radios to simulated time `now_s` (s)."""
         self._now_s = now_s
         module = self.module
         port = self.port
-        data = port.read()
-        connections = getattr(port, "connection_count", 0)
+        bytes_per_s = module.baud / 10.0
+        if now_s > self._input_s:
+            self._input_credit = min(self._input_credit + (now_s - self._input_s) * bytes_per_s,
+                                     max(1.0, bytes_per_s * INPUT_BURST_S))
+            self._input_s = now_s
+        data = port.read(int(self._input_credit))
+        self._input_credit -= len(data)
+        connections = port.connection_count
         if connections != self._connections_seen:
-            # A host opened the port: a fresh module greets it with a reset.
-            self._connections_seen = connections
-            self._parser.reset()
-            self._enqueue(af.encode_frame(af.modem_status_frame_data(0), module.api_mode == 2),
-                          now_s, False, front=True)
+            self._on_new_host(connections)
         parser = self._parser
         parser.escaped = module.api_mode == 2
         frames = parser.feed(data, now_s) if data else parser.expire(now_s)
@@ -404,23 +442,63 @@ class XbeeLink:
             # Replies use the mode in force when the request arrived.
             escaped = module.api_mode == 2
             for reply in module.handle(frame):
-                self._enqueue(af.encode_frame(reply, escaped), now_s + REPLY_DELAY_S, False)
+                self._reply(af.encode_frame(reply, escaped), now_s + REPLY_DELAY_S)
         if module.to_vehicle:
-            self.vehicle_uart._rx += module.to_vehicle
+            self.vehicle_uart._receive(module.to_vehicle)
             module.to_vehicle.clear()
+        port.flush()
         self._drain(now_s)
+
+    def _on_new_host(self, connections: int) -> None:
+        """A host opened the port: a fresh module greets it with a reset.
+
+        The rest of a frame the previous host was receiving is not sent: it
+        would reach the new host cut.
+        """
+        self._connections_seen = connections
+        self._parser.reset()
+        if self._head_sent:
+            if self._head_is_record:
+                self._record_bytes -= len(self._head) - self._head_sent
+            else:
+                self._reply_bytes -= len(self._head) - self._head_sent
+            self._head = b""
+            self._head_sent = 0
+        self._greeting = af.encode_frame(af.modem_status_frame_data(0), self.module.api_mode == 2)
+
+    def _next_frame(self, now_s: float) -> tuple[bytes, float, bool] | None:
+        """The frame to put on the line next: the greeting, else records and replies in turn."""
+        if self._greeting is not None:
+            frame, self._greeting = self._greeting, None
+            self._reply_bytes += len(frame)
+            return frame, now_s, False
+        reply_ready = bool(self._replies) and self._replies[0][1] <= now_s
+        record_ready = bool(self._records)
+        if record_ready and (not reply_ready or not self._head_is_record):
+            frame, ready_s = self._records.popleft()
+            return frame, ready_s, True
+        if reply_ready:
+            frame, ready_s = self._replies.popleft()
+            return frame, ready_s, False
+        return None
 
     def _drain(self, now_s: float) -> None:
         """Send the bytes the serial line has carried by `now_s` (8N1)."""
-        queue = self._queue
-        if not queue:
-            return
         bytes_per_s = self.module.baud / 10.0
         out = bytearray()
-        while queue:
-            item = queue[0]
-            frame = item[0]
-            start_s = max(self._line_free_s, item[1])
+        while True:
+            if not self._head:
+                if self.port.pending_bytes:
+                    # The host has not taken the last frame: start no other.
+                    self._line_free_s = max(self._line_free_s, now_s)
+                    break
+                nxt = self._next_frame(now_s)
+                if nxt is None:
+                    break
+                self._head, ready_s, self._head_is_record = nxt
+                self._line_free_s = max(self._line_free_s, ready_s)
+            frame = self._head
+            start_s = self._line_free_s
             if start_s > now_s:
                 break
             sent = self._head_sent
@@ -429,13 +507,17 @@ class XbeeLink:
                 break
             out += frame[sent:sent + n]
             self._line_free_s = start_s + n / bytes_per_s
-            self._queued_bytes -= n
+            if self._head_is_record:
+                self._record_bytes -= n
+            else:
+                self._reply_bytes -= n
             if sent + n < len(frame):
                 self._head_sent = sent + n
                 break
+            self._head = b""
             self._head_sent = 0
-            if item[2]:
+            if self._head_is_record:
                 self.records_sent += 1
-            queue.popleft()
         if out:
             self.port.write(bytes(out))
+
