@@ -20,9 +20,11 @@ A channel that was never given a value reads 0.
 from __future__ import annotations
 
 import bisect
+import io
 import math
 import re
-from collections.abc import Sequence
+from array import array
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 NUM_CHANNELS = 16
@@ -32,6 +34,11 @@ UINT16_MAX = 65535
 
 _CHANNEL_COLUMN = re.compile(r"ch([1-9]|1[0-6])\Z")
 _INTEGER = re.compile(r"[+-]?[0-9]+\Z")
+# A decimal number as written in a CSV file: no digit separators ("1_0"),
+# no spelled-out infinities, no digits of other scripts (all of which
+# float() takes).
+_DECIMAL = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z")
+_BOM = b"\xef\xbb\xbf"
 _RC_TYPES = ["RC_CHANNELS", "RC_CHANNELS_RAW", "RC_CHANNELS_OVERRIDE"]
 
 
@@ -51,6 +58,10 @@ class RcFileError(ValueError):
 class RcScript:
     """PWM values of 16 channels (us, 0 = never set) held between change times.
 
+    Stored compactly, in typed arrays (8 bytes per change time, 2 per value
+    of each channel a row can set), so a long script costs about its file's
+    size in memory.
+
     Parameters
     ----------
     times_s : sequence of float
@@ -60,7 +71,7 @@ class RcScript:
         The complete channel state from each change time on.
     """
 
-    __slots__ = ("_times", "_frames", "_cursor")
+    __slots__ = ("_times", "_values", "_columns", "_cursor", "_row_index", "_row")
 
     def __init__(self, times_s: Sequence[float], frames: Sequence[Sequence[int]]) -> None:
         if len(times_s) != len(frames):
@@ -69,9 +80,25 @@ class RcScript:
             raise ValueError("times_s must be non-decreasing")
         if any(len(f) != NUM_CHANNELS for f in frames):
             raise ValueError(f"every frame needs {NUM_CHANNELS} channels")
-        self._times = [float(t) for t in times_s]
-        self._frames = [tuple(int(v) for v in f) for f in frames]
-        self._cursor = -1  # index of the row in force at the last query
+        values = array("H")
+        for f in frames:
+            values.extend(int(v) for v in f)
+        self._init(array("d", times_s), values, list(range(NUM_CHANNELS)))
+
+    @classmethod
+    def _from_arrays(cls, times_s: array, values: array, columns: list[int]) -> RcScript:
+        """A script from checked rows: ``values`` holds ``len(columns)`` entries per row."""
+        script = cls.__new__(cls)
+        script._init(times_s, values, columns)
+        return script
+
+    def _init(self, times_s: array, values: array, columns: list[int]) -> None:
+        self._times = times_s
+        self._values = values
+        self._columns = columns     # channel index (0-based) of each stored value of a row
+        self._cursor = -1           # index of the row in force at the last query
+        self._row_index = -1        # the row last expanded into _row
+        self._row = [0] * NUM_CHANNELS
 
     @property
     def duration_s(self) -> float:
@@ -82,7 +109,7 @@ class RcScript:
         return len(self._times)
 
     def channels_at(self, time_s: float) -> list[int]:
-        """The 16 channel values in force at ``time_s``.
+        """The 16 channel values in force at ``time_s`` (a new list).
 
         Queries are O(1) amortised when time increases (a cursor walks the
         rows); a query back in time falls back to a binary search.
@@ -98,7 +125,13 @@ class RcScript:
         self._cursor = i
         if i < 0:
             return [0] * NUM_CHANNELS
-        return list(self._frames[i])
+        if i != self._row_index:
+            width = len(self._columns)
+            row = self._row
+            for chan, value in zip(self._columns, self._values[i * width:(i + 1) * width]):
+                row[chan] = value
+            self._row_index = i
+        return list(self._row)
 
 
 def load_rc_file(path: str | Path) -> RcScript:
@@ -107,32 +140,37 @@ def load_rc_file(path: str | Path) -> RcScript:
     if path.suffix.lower() == ".tlog":
         return _load_tlog(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            return _parse_rc_lines(f, path)
     except OSError as exc:
         raise RcFileError(path, 1, f"cannot read: {exc.strerror or exc}") from None
-    return parse_rc_csv(data, path)
 
 
 def parse_rc_csv(data: bytes, path: str | Path = "<rc>") -> RcScript:
     """Parse CSV RC command text (SPEC section 9); ``path`` names it in errors."""
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        raise RcFileError(path, line, "not UTF-8 text") from None
+    return _parse_rc_lines(io.BytesIO(data), path)
 
+
+def _parse_rc_lines(lines: Iterable[bytes], path: str | Path) -> RcScript:
+    """Parse CSV text line by line (split at LF only, as lines are counted)."""
     columns: list[int] | None = None  # channel index (0-based) of each column after time_s
-    state = [0] * NUM_CHANNELS
-    times: list[float] = []
-    frames: list[tuple[int, ...]] = []
+    row = array("H")
+    times = array("d")
+    values = array("H")
     prev_time = -math.inf
-    for lineno, raw in enumerate(text.split("\n"), start=1):
-        line = raw.strip()
+    for lineno, raw in enumerate(lines, start=1):
+        if lineno == 1 and raw.startswith(_BOM):
+            raw = raw[len(_BOM):]
+        try:
+            line = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            raise RcFileError(path, lineno, "not UTF-8 text") from None
         if not line or line.startswith("#"):
             continue
         cells = [c.strip() for c in line.split(",")]
         if columns is None:
             columns = _parse_header(cells, lineno, path)
+            row = array("H", [0] * len(columns))
             continue
         if len(cells) != len(columns) + 1:
             raise RcFileError(path, lineno,
@@ -142,14 +180,14 @@ def parse_rc_csv(data: bytes, path: str | Path = "<rc>") -> RcScript:
             raise RcFileError(path, lineno,
                               f"time_s {cells[0]} is before the previous row's {prev_time:g}")
         prev_time = time_s
-        for chan, cell in zip(columns, cells[1:]):
+        for slot, (chan, cell) in enumerate(zip(columns, cells[1:])):
             if cell:
-                state[chan] = _parse_pwm(cell, chan, lineno, path)
+                row[slot] = _parse_pwm(cell, chan, lineno, path)
         times.append(time_s)
-        frames.append(tuple(state))
+        values.extend(row)
     if columns is None:
         raise RcFileError(path, 1, "missing header row 'time_s,ch1,...'")
-    return RcScript(times, frames)
+    return RcScript._from_arrays(times, values, columns)
 
 
 def _parse_header(cells: list[str], lineno: int, path) -> list[int]:
@@ -172,20 +210,17 @@ def _parse_header(cells: list[str], lineno: int, path) -> list[int]:
 
 
 def _is_number(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
+    return bool(_DECIMAL.match(cell))
 
 
 def _parse_time(cell: str, lineno: int, path) -> float:
     if not cell:
         raise RcFileError(path, lineno, "time_s is empty")
-    try:
-        time_s = float(cell)
-    except ValueError:
-        raise RcFileError(path, lineno, f"time_s '{cell}' is not a number") from None
+    if cell.lstrip("+-").lower() in ("inf", "infinity", "nan"):
+        raise RcFileError(path, lineno, f"time_s '{cell}' is not finite")
+    if not _DECIMAL.match(cell):
+        raise RcFileError(path, lineno, f"time_s '{cell}' is not a number")
+    time_s = float(cell)
     if not math.isfinite(time_s):
         raise RcFileError(path, lineno, f"time_s '{cell}' is not finite")
     if time_s < 0.0:
@@ -208,9 +243,11 @@ def _load_tlog(path: Path) -> RcScript:
 
     The file is read with pymavlink's plain log reader (``mavlogfile``,
     what ``mavlink_connection`` picks for a log) so that no path is ever
-    mistaken for a network address or an executable.
+    mistaken for a network address or an executable. PWM values are checked
+    as a CSV file's are; an error names the message by its number in the log
+    (counted from 1) where a CSV error names the line.
     """
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # type: ignore[import-untyped]
 
     try:
         log = mavutil.mavlogfile(str(path), robust_parsing=True)
@@ -218,59 +255,75 @@ def _load_tlog(path: Path) -> RcScript:
         raise RcFileError(path, 1, f"cannot read: {exc.strerror or exc}") from None
     radio = [0] * NUM_CHANNELS
     override = [0] * NUM_CHANNELS  # 0 = not overridden
-    times: list[float] = []
-    frames: list[tuple[int, ...]] = []
+    times = array("d")
+    values = array("H")
+    last_frame: list[int] | None = None
     t0 = None
     last_t = 0.0
+    number = 0
     try:
         while True:
-            msg = log.recv_match(type=_RC_TYPES)
+            msg = log.recv_msg()
             if msg is None:
                 break
+            number += 1
             kind = msg.get_type()
+            if kind not in _RC_TYPES:
+                continue
+            where = (path, number, kind)
             if kind == "RC_CHANNELS":
-                _apply_received(radio, msg, 0, NUM_CHANNELS)
+                _apply_received(radio, msg, 0, NUM_CHANNELS, where)
             elif kind == "RC_CHANNELS_RAW":
                 if msg.port > 1:
                     continue
-                _apply_received(radio, msg, 8 * msg.port, 8)
+                _apply_received(radio, msg, 8 * msg.port, 8, where)
             else:
-                _apply_override(override, msg)
+                _apply_override(override, msg, where)
             if t0 is None:
                 t0 = msg._timestamp
             last_t = max(last_t, msg._timestamp - t0)  # a clock step back holds the time
-            frame = tuple(o or r for o, r in zip(override, radio))
-            if frames and frame == frames[-1]:
+            frame = [o or r for o, r in zip(override, radio)]
+            if frame == last_frame:
                 continue
+            last_frame = frame
             times.append(last_t)
-            frames.append(frame)
+            values.extend(frame)
     finally:
         log.close()
     if t0 is None:
         raise RcFileError(path, 1, "no RC_CHANNELS, RC_CHANNELS_RAW or "
                                    "RC_CHANNELS_OVERRIDE messages in the log")
-    return RcScript(times, frames)
+    return RcScript._from_arrays(times, values, list(range(NUM_CHANNELS)))
 
 
-def _apply_received(radio: list[int], msg, first: int, count: int) -> None:
-    """RC_CHANNELS(_RAW) values from channel ``first``; UINT16_MAX = unused."""
+def _checked_pwm(value: int, chan: int, where: tuple[Path, int, str]) -> int:
+    """A PWM value from a log message, in the CSV files' range."""
+    if not PWM_MIN_US <= value <= PWM_MAX_US:
+        path, number, kind = where
+        raise RcFileError(path, number, f"message {number} ({kind}): ch{chan + 1} {value} "
+                                        f"outside {PWM_MIN_US}-{PWM_MAX_US} us")
+    return value
+
+
+def _apply_received(radio: list[int], msg, first: int, count: int, where: tuple[Path, int, str]) -> None:
+    """RC_CHANNELS(_RAW) values from channel ``first``; UINT16_MAX = unused, 0 = no signal."""
     for k in range(count):
         if first + k >= NUM_CHANNELS:
             break
         value = getattr(msg, f"chan{k + 1}_raw")
         if value != UINT16_MAX:
-            radio[first + k] = value
+            radio[first + k] = value and _checked_pwm(value, first + k, where)
 
 
-def _apply_override(override: list[int], msg) -> None:
+def _apply_override(override: list[int], msg, where: tuple[Path, int, str]) -> None:
     """RC_CHANNELS_OVERRIDE with MAVLink's ignore/release values."""
     for k in range(NUM_CHANNELS):
         value = getattr(msg, f"chan{k + 1}_raw", 0)
         if k < 8:
             if value == UINT16_MAX:
                 continue
-            override[k] = value  # 0 releases the channel
+            override[k] = value and _checked_pwm(value, k, where)  # 0 releases the channel
         elif value == UINT16_MAX - 1:
             override[k] = 0
         elif value not in (0, UINT16_MAX):
-            override[k] = value
+            override[k] = _checked_pwm(value, k, where)

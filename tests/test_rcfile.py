@@ -5,6 +5,7 @@ from __future__ import annotations
 import bisect
 import random
 import struct
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -101,6 +102,11 @@ BAD_FILES = [
     ("time_s,ch1\n0,799\n", 2, "ch1 799 outside 800-2200"),
     ("time_s,ch1\n0,1500\n1,2201\n", 3, "ch1 2201 outside 800-2200"),
     ("time_s,ch1\n0,1500 # note\n", 2, "not an integer"),
+    ("time_s,ch1\n0,1500\n1_0,1500\n", 3, "time_s '1_0' is not a number"),   # float() reads 10
+    ("time_s,ch1\n0,1500\n\u0661,1500\n", 3, "is not a number"),            # an Arabic-Indic 1
+    ("time_s,ch1\ninfinity,1500\n", 2, "not finite"),
+    ("time_s,ch1\n0,1_500\n", 2, "ch1 '1_500' is not an integer"),
+    ("1_0,1500\n", 1, "first column must be 'time_s'"),
 ]
 
 
@@ -221,3 +227,44 @@ def test_tlog_without_rc_messages_is_an_error(tmp_path):
     with pytest.raises(RcFileError) as info:
         load_rc_file(path)
     assert str(info.value).startswith(f"{path}:1: ") and "RC_CHANNELS" in str(info.value)
+
+
+def test_memory_per_row_is_about_the_file_size(tmp_path):
+    rows = 100_000
+    path = tmp_path / "long.csv"
+    with open(path, "w") as f:
+        f.write("time_s,ch1,ch2,ch3,ch4,ch5\n")
+        for i in range(rows):
+            f.write(f"{i * 0.01:.2f},{1100 + i % 900},1500,{1000 + i % 1000},1500,1300\n")
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        script = load_rc_file(path)
+        _, peak = tracemalloc.get_traced_memory()
+        kept, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(script) == rows and script.channels_at(999.995)[:3] == [1100 + 99_999 % 900, 1500, 1999]
+    # 8 bytes of time and 2 per channel value: 18 bytes for a 30-byte row.
+    assert kept / rows < 25
+    assert peak < size
+    assert peak / rows < 30
+
+
+def test_tlog_pwm_values_are_range_checked_like_csv(tmp_path):
+    m = mavlink2
+    hold = 65535
+    good = m.MAVLink_rc_channels_message(0, 4, 1500, 1500, 1000, 1500, *([hold] * 14), 255)
+    cases = [
+        (m.MAVLink_rc_channels_message(10, 4, 1500, 1500, 2500, 1500, *([hold] * 14), 255), "ch3 2500"),
+        (m.MAVLink_rc_channels_raw_message(10, 1, 1500, 700, *([hold] * 6), 255), "ch10 700"),
+        (m.MAVLink_rc_channels_override_message(1, 1, hold, 3000, *([hold] * 6), *([0] * 10)), "ch2 3000"),
+        (m.MAVLink_rc_channels_override_message(1, 1, *([hold] * 8), 0, 100, *([0] * 8)), "ch10 100"),
+    ]
+    for n, (bad, words) in enumerate(cases):
+        entries = [(T0, m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)), (T0 + 0.5, good), (T0 + 1.0, bad)]
+        path = _tlog(tmp_path / f"bad{n}.tlog", entries)
+        with pytest.raises(RcFileError) as info:
+            load_rc_file(path)
+        assert info.value.line == 3 and words in info.value.message, info.value
+        assert "outside 800-2200 us" in info.value.message
