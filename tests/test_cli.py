@@ -256,3 +256,13 @@ def test_pty_link_over_someone_elses_symlink_is_refused(tmp_path):
     assert len(done.stderr.splitlines()) == 1 and str(link) in done.stderr
     assert link.is_symlink() and os.readlink(link) == str(mine) and mine.read_text() == "keep"
     assert not (tmp_path / "state" / "eeprom.parm").exists()
+
+
+def test_exit_summary_counts_the_radio_drops(tmp_path):
+    done = run("--no-out", "--tcp", "127.0.0.1:0", "--xbee", "tcp:127.0.0.1:0", "--speedup", "0",
+               "--duration", "1", "--no-log", state=tmp_path)
+    assert done.returncode == 0, done.stderr
+    radio = next(line for line in done.stderr.splitlines() if line.strip().startswith("radio:"))
+    assert re.search(r"\d+ records sent, \d+ dropped \(link full\)", radio)
+    assert re.search(r"\(0 bytes dropped, vehicle buffer full\)", radio)
+    assert re.search(r"0 replies dropped \(link full\)", radio)
