@@ -9,10 +9,12 @@ import tracemalloc
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.rcfile import RcFileError, RcScript, load_rc_file
+from sitl.rcfile import RcFileError, RcScript, load_rc_file, parse_rc_csv
 
 SPEC_EXAMPLE = """\
 # time is simulated seconds since boot
@@ -268,3 +270,22 @@ def test_tlog_pwm_values_are_range_checked_like_csv(tmp_path):
             load_rc_file(path)
         assert info.value.line == 3 and words in info.value.message, info.value
         assert "outside 800-2200 us" in info.value.message
+
+
+_CELLS = st.sampled_from(["time_s", "ch1", "ch3", "ch16", "ch17", "0", "1.5", "1_0", "1e3", "-1", "nan", "inf",
+                          "800", "2200", "2201", "", " ", "#", "\ufeff", "\u0661", "0x10", "+5", ".5"])
+_LINES = st.lists(st.lists(_CELLS, max_size=5).map(",".join), max_size=8).map("\n".join)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.one_of(_LINES, st.text(max_size=80)), junk=st.binary(max_size=8))
+def test_any_text_is_a_script_or_a_file_line_error(text, junk):
+    data = text.encode("utf-8", "surrogatepass") + junk
+    try:
+        script = parse_rc_csv(data, "fuzz.csv")
+    except RcFileError as exc:
+        assert str(exc).startswith("fuzz.csv:") and 1 <= exc.line <= data.count(b"\n") + 1
+        return
+    for t in (0.0, 1.0, 1e3):
+        row = script.channels_at(t)
+        assert len(row) == 16 and all(v == 0 or 800 <= v <= 2200 for v in row)
