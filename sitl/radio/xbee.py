@@ -485,10 +485,10 @@ class XbeeLink:
     def _drain(self, now_s: float) -> None:
         """Send the bytes the serial line has carried by `now_s` (8N1)."""
         bytes_per_s = self.module.baud / 10.0
-        out = bytearray()
+        port = self.port
         while True:
             if not self._head:
-                if self.port.pending_bytes:
+                if port.pending_bytes:
                     # The host has not taken the last frame: start no other.
                     self._line_free_s = max(self._line_free_s, now_s)
                     break
@@ -505,7 +505,7 @@ class XbeeLink:
             n = min(len(frame) - sent, int((now_s - start_s) * bytes_per_s + 1e-9))
             if n <= 0:
                 break
-            out += frame[sent:sent + n]
+            port.write(frame[sent:sent + n])
             self._line_free_s = start_s + n / bytes_per_s
             if self._head_is_record:
                 self._record_bytes -= n
@@ -518,6 +518,4 @@ class XbeeLink:
             self._head_sent = 0
             if self._head_is_record:
                 self.records_sent += 1
-        if out:
-            self.port.write(bytes(out))
 
