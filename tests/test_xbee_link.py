@@ -566,9 +566,13 @@ def test_a_slow_pty_reader_gets_whole_frames():
             link.update(t)
             if k >= 3000 and k % 10 == 0:       # asleep for 30 s, then reads now and then
                 received += _read_until_quiet(fd, 0.0)
-        for _ in range(100):
+        for _ in range(1000):                     # reads until the radio has nothing left
             t += 0.01
             link.update(t)
+            chunk = _read_until_quiet(fd, 0.01)
+            received += chunk
+            if not (chunk or link.queued_bytes):
+                break
         received += _read_until_quiet(fd)
         pkts = split(received, 1)                  # every frame whole, back to back
         records = [unpack_record(bytes(p.rf_data)) for p in pkts if p.get_frame_type_value() == 0x80]
