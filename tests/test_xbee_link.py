@@ -583,3 +583,22 @@ def test_a_slow_pty_reader_gets_whole_frames():
     finally:
         os.close(fd)
         port.close()
+
+
+@pytest.mark.parametrize("offset_s", [0.0, 0.5 / 5760, 20.5 / 5760])
+def test_a_new_host_gets_the_greeting_first_and_no_cut_frame(offset_s):
+    """Whatever the previous host was receiving, the next one starts with modem status and whole frames."""
+    port = FakePort()
+    link = XbeeLink(port, api_mode=1)
+    link.update(0.01)
+    port.take()
+    link.vehicle_uart.write(pack_record(seq=1))
+    link.update(0.01 + offset_s)          # the record not started, or partly sent
+    port.take()
+    port.connection_count += 1
+    link.vehicle_uart.write(pack_record(seq=2))
+    link.update(0.1)
+    link.update(0.2)
+    pkts = split(port.take(), 1)
+    assert pkts[0].get_frame_type_value() == 0x8A
+    assert [unpack_record(bytes(p.rf_data))["seq"] for p in pkts[1:]] in ([1, 2], [2])

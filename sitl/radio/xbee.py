@@ -452,18 +452,25 @@ class XbeeLink:
     def _on_new_host(self, connections: int) -> None:
         """A host opened the port: a fresh module greets it with a reset.
 
-        The rest of a frame the previous host was receiving is not sent: it
-        would reach the new host cut.
+        Replies still waiting answered the previous host and are dropped; a
+        record not started yet waits behind the greeting; the rest of a frame
+        the previous host was receiving is not sent (it would reach the new
+        host cut).
         """
         self._connections_seen = connections
         self._parser.reset()
-        if self._head_sent:
+        if self._head and not self._head_sent and self._head_is_record:
+            self._records.appendleft((self._head, self._now_s))
+        elif self._head:
             if self._head_is_record:
                 self._record_bytes -= len(self._head) - self._head_sent
             else:
                 self._reply_bytes -= len(self._head) - self._head_sent
-            self._head = b""
-            self._head_sent = 0
+        self._head = b""
+        self._head_sent = 0
+        self.replies_dropped += len(self._replies)
+        self._replies.clear()
+        self._reply_bytes = 0
         self._greeting = af.encode_frame(af.modem_status_frame_data(0), self.module.api_mode == 2)
 
     def _next_frame(self, now_s: float) -> tuple[bytes, float, bool] | None:
