@@ -35,7 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs.channel import frame_length, next_marker
 from sitl.endpoints import FrameReassembler
-from sitl.radio.transport import PtyPort
+from sitl.radio.transport import PtyPort, is_stale_pty_link
 
 DEFAULT_BAUD = 115200
 MIN_BAUD = 300
@@ -303,8 +303,16 @@ class HostWriter:
         self.frames_dropped = 0
 
     def _write(self, data: bytes) -> int:
-        """Bytes of `data` the pty took."""
+        """Bytes of `data` the pty took: all of it, or none while earlier bytes still wait.
+
+        The port keeps what the kernel cannot take yet and never cuts it, so
+        `data` (at most the rest of one frame, or whole frames) goes only when
+        nothing waits before it.
+        """
         port = self._port
+        port.flush()
+        if port.pending_bytes:
+            return 0
         before = port.bytes_discarded
         port.write(data)
         return len(data) - (port.bytes_discarded - before)
@@ -372,16 +380,10 @@ def parse_pty_url(url: str) -> tuple[str | None, int]:
 
 
 def _check_link(url: str, link: str) -> None:
-    """Refuse a LINK that is something else's: only a dangling symlink is replaced.
-
-    A dangling symlink is what a run that could not clean up leaves behind; a
-    live one may be another emulator's port (two instances must not share a
-    LINK), and anything else is not ours to delete.
-    """
+    """Refuse a LINK that is something else's (:func:`is_stale_pty_link` says what is ours),
+    or one in a directory that does not exist."""
     path = Path(link)
-    if path.is_symlink() and not path.exists():
-        return
-    if os.path.lexists(path):
+    if os.path.lexists(path) and not is_stale_pty_link(path):
         raise ValueError(f"{url!r}: {link} exists and is not ours (remove it, or choose another LINK)")
     if not path.parent.is_dir():
         raise ValueError(f"{url!r}: no directory {path.parent} for the link")

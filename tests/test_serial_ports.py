@@ -152,8 +152,12 @@ def test_link_that_is_not_ours_is_refused(tmp_path):
         assert os.readlink(tmp_path / "port") == first.url[4:]
     finally:
         first.close()
-    # A dangling link, left by a run that could not clean up, is replaced.
-    (tmp_path / "stale").symlink_to(tmp_path / "gone")
+    # A dangling link elsewhere is not ours either.
+    (tmp_path / "elsewhere").symlink_to(tmp_path / "gone")
+    with pytest.raises(ValueError, match="not ours"):
+        open_endpoint(f"pty:{tmp_path / 'elsewhere'}")
+    # A dangling link to a closed pty, left by a run that could not clean up, is replaced.
+    (tmp_path / "stale").symlink_to("/dev/pts/999999")
     again = open_endpoint(f"pty:{tmp_path / 'stale'}")
     assert os.readlink(tmp_path / "stale") == again.url[4:]
     again.close()
