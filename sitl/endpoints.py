@@ -4,21 +4,32 @@
 `read() -> bytes`, `write(data) -> int`) plus `close()` and `url`:
 
 - ``tcp:HOST:PORT`` / ``tcpin:HOST:PORT`` -- a TCP server like ArduPilot's
-  SERIAL0 in SITL, but with any number of clients at once; reconnects welcome.
-  Every client gets every write; a dead client is dropped silently, and a
-  client that stops reading loses output once `CLIENT_BACKLOG_BYTES` are
-  queued for it, without slowing the others.
+  SERIAL0 in SITL, but with up to `MAX_TCP_CLIENTS` clients at once;
+  reconnects welcome. A connection beyond that is accepted and closed at
+  once and counted in `refused_clients` (the simulation reports it by
+  STATUSTEXT), so that the process always has file descriptors left for its
+  parameter store and log. Every client gets every write; a dead client is
+  dropped silently, and a client that stops reading loses output once
+  `CLIENT_BACKLOG_BYTES` are queued for it, without slowing the others. A
+  client that half-closes (shuts down its sending side) keeps receiving
+  until it closes fully or a write to it fails.
 - ``udpout:HOST:PORT`` -- sends datagrams to HOST:PORT, reads the replies.
 - ``udpin:HOST:PORT`` (or ``udp:``) -- listens; it cannot send until a peer
-  has spoken, then sends to the last peer heard.
+  has sent a valid MAVLink message, then sends to the last source of one
+  (pymavlink's rule, but bytes that are not a checksum-valid message never
+  move the channel: ArduPilot goes further and keeps the first sender).
 
 HOST defaults to 127.0.0.1 (``tcp:5760`` or ``tcp::5760``). Port 0 on a
 listening endpoint picks a free port, and `url` shows the real one.
 
-Input from several sources (TCP clients, UDP peers) is reassembled per source
-so that `read()` returns whole MAVLink frames, never two clients' halves
-interleaved; bytes outside frames pass through for the parser to count.
-No threads: everything happens inside `read()` and `write()`.
+Each `read()` takes at most `READ_BUDGET_BYTES` from the sockets (shared
+fairly among TCP clients; for UDP, plus the datagram that crosses it); the
+rest waits in the kernel for the next call, so a flood costs the vehicle a
+bounded amount of work per ground-station update. TCP input is reassembled
+per client so that `read()` returns whole MAVLink frames, never two
+clients' halves interleaved; UDP datagrams are passed on whole. Bytes
+outside frames pass through for the parser to count. No threads:
+everything happens inside `read()` and `write()`.
 """
 
 from __future__ import annotations
@@ -26,12 +37,25 @@ from __future__ import annotations
 import socket
 from typing import Protocol
 
-from hytaq_fw.gcs.channel import frame_length, next_marker
+from hytaq_fw.mavlink_framing import (
+    STX_V1,
+    STX_V2,
+    contains_message,
+    frame_length,
+    next_marker,
+)
 
 CLIENT_BACKLOG_BYTES = 64 * 1024
-READ_CHUNK_BYTES = 65536
-MAX_READ_PER_SOURCE_BYTES = 256 * 1024
+#: The most one `read()` takes from the sockets (plus, for UDP, the last
+#: datagram that crossed it); at 50 ground-station updates per second a
+#: channel takes in up to 200 kB/s.
+READ_BUDGET_BYTES = 4096
+#: TCP clients served at once (ArduPilot's SITL serves one per port). With
+#: this cap the endpoints of a process hold a few dozen descriptors at most,
+#: far inside the usual limit of 1024.
+MAX_TCP_CLIENTS = 8
 DEFAULT_HOST = "127.0.0.1"
+_LISTEN_BACKLOG = 8
 
 
 class Endpoint(Protocol):
@@ -69,7 +93,7 @@ class FrameReassembler:
         i = 0
         while i < n:
             b = buf[i]
-            if b != 0xFE and b != 0xFD:
+            if b != STX_V1 and b != STX_V2:
                 i = next_marker(buf, i)
                 continue
             length = frame_length(buf, i)
@@ -81,16 +105,20 @@ class FrameReassembler:
         return out
 
 
-def _parse_host_port(rest: str, url: str) -> tuple[str, int]:
-    host, sep, port_text = rest.rpartition(":")
+def parse_host_port(text: str, context: str) -> tuple[str, int]:
+    """``HOST:PORT`` (or ``:PORT``, ``PORT``) as (host, port); HOST defaults to 127.0.0.1.
+
+    ValueError, with `context` (what is being parsed) leading its message,
+    for a port that is not a decimal number within 0..65535.
+    """
+    host, sep, port_text = text.rpartition(":")
     if not sep:
-        host, port_text = "", rest
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ValueError(f"{url!r}: port {port_text!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"{url!r}: port {port} out of range 0..65535")
+        host, port_text = "", text
+    if not (port_text.isascii() and port_text.isdigit()):
+        raise ValueError(f"{context}: port {port_text!r} is not a number (expected HOST:PORT)")
+    port = int(port_text)
+    if port > 65535:
+        raise ValueError(f"{context}: port {port} out of range 0..65535")
     return host or DEFAULT_HOST, port
 
 
@@ -102,7 +130,7 @@ def open_endpoint(url: str) -> TcpServerEndpoint | UdpInEndpoint | UdpOutEndpoin
     scheme, sep, rest = url.partition(":")
     if not sep:
         raise ValueError(f"{url!r}: expected SCHEME:HOST:PORT (tcp, tcpin, udpin, udpout)")
-    host, port = _parse_host_port(rest, url)
+    host, port = parse_host_port(rest, repr(url))
     if scheme in ("tcp", "tcpin"):
         return TcpServerEndpoint(scheme, host, port)
     if scheme in ("udpin", "udp"):
@@ -115,12 +143,15 @@ def open_endpoint(url: str) -> TcpServerEndpoint | UdpInEndpoint | UdpOutEndpoin
 
 
 class _TcpClient:
-    __slots__ = ("sock", "framer", "backlog")
+    __slots__ = ("sock", "framer", "backlog", "sending_done")
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self.framer = FrameReassembler()
         self.backlog = bytearray()
+        # The client shut down its sending side: nothing more to read, but
+        # it may still be reading what the vehicle sends.
+        self.sending_done = False
 
     def drain(self) -> bool:
         """Send what the socket takes now; False if the client is gone."""
@@ -137,20 +168,23 @@ class _TcpClient:
 
 
 class TcpServerEndpoint:
-    """TCP server endpoint; several clients at once."""
+    """TCP server endpoint; up to `MAX_TCP_CLIENTS` clients at once."""
 
     def __init__(self, scheme: str, host: str, port: int) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((host, port))
-            sock.listen(8)
+            sock.listen(_LISTEN_BACKLOG)
             sock.setblocking(False)
         except BaseException:
             sock.close()
             raise
         self._sock = sock
         self._clients: list[_TcpClient] = []
+        self._first_reader = 0
+        #: Connections closed at once because `MAX_TCP_CLIENTS` were connected.
+        self.refused_clients = 0
         self.url = f"{scheme}:{host}:{sock.getsockname()[1]}"
 
     @property
@@ -158,13 +192,16 @@ class TcpServerEndpoint:
         return len(self._clients)
 
     def _accept(self) -> None:
-        while True:
+        # At most a backlog's worth per call: a connect storm cannot hold the loop.
+        for _ in range(_LISTEN_BACKLOG + 1):
             try:
                 conn, _ = self._sock.accept()
-            except (BlockingIOError, InterruptedError):
+            except OSError:  # nothing pending (BlockingIOError), or no descriptor left
                 return
-            except OSError:
-                return
+            if len(self._clients) >= MAX_TCP_CLIENTS:
+                conn.close()
+                self.refused_clients += 1
+                continue
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._clients.append(_TcpClient(conn))
@@ -175,22 +212,29 @@ class TcpServerEndpoint:
 
     def read(self) -> bytes:
         self._accept()
+        clients = self._clients
+        if not clients:
+            return b""
+        # An equal share each, the first reader rotating, so that one
+        # flooding client cannot starve the others.
+        share = READ_BUDGET_BYTES // len(clients)
+        start = self._first_reader % len(clients)
+        self._first_reader = start + 1
         out = bytearray()
-        for client in list(self._clients):
-            taken = 0
-            while taken < MAX_READ_PER_SOURCE_BYTES:
-                try:
-                    data = client.sock.recv(READ_CHUNK_BYTES)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._drop(client)
-                    break
-                if not data:
-                    self._drop(client)
-                    break
-                taken += len(data)
+        for client in clients[start:] + clients[:start]:
+            if client.sending_done:
+                continue
+            try:
+                data = client.sock.recv(share)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                self._drop(client)
+                continue
+            if data:
                 out += client.framer.feed(data)
+            else:
+                client.sending_done = True
         return bytes(out)
 
     def write(self, data: bytes) -> int:
@@ -216,35 +260,33 @@ class TcpServerEndpoint:
 
 
 class _UdpEndpoint:
-    """Shared datagram handling: per-peer reassembly, the peer to send to."""
+    """Shared datagram handling: the budgeted read, the peer to send to.
+
+    A datagram is passed on whole: MAVLink senders put whole frames in each,
+    so datagrams of different sources never interleave inside a frame.
+    """
 
     def __init__(self, sock: socket.socket, peer: tuple[str, int] | None) -> None:
         self._sock = sock
         self._peer = peer
-        self._framers: dict[tuple[str, int], FrameReassembler] = {}
 
-    def _heard(self, addr: tuple[str, int]) -> None:
-        """A datagram came from `addr`."""
+    def _heard(self, addr: tuple[str, int], datagram: bytes) -> None:
+        """`datagram` came from `addr`."""
 
     def read(self) -> bytes:
         out = bytearray()
-        taken = 0
-        while taken < MAX_READ_PER_SOURCE_BYTES:
+        while len(out) < READ_BUDGET_BYTES:
             try:
-                data, addr = self._sock.recvfrom(READ_CHUNK_BYTES)
+                # A datagram longer than the budget is cut: MAVLink senders
+                # keep theirs within a network packet (about 1500 bytes).
+                data, addr = self._sock.recvfrom(READ_BUDGET_BYTES)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 # An ICMP error reported on the socket: nothing to read.
                 break
-            taken += len(data)
-            self._heard(addr)
-            framer = self._framers.get(addr)
-            if framer is None:
-                framer = self._framers[addr] = FrameReassembler()
-            out += framer.feed(data)
-            if framer.idle:
-                del self._framers[addr]
+            self._heard(addr, data)
+            out += data
         return bytes(out)
 
     def write(self, data: bytes) -> int:
@@ -278,7 +320,7 @@ class UdpOutEndpoint(_UdpEndpoint):
 
 
 class UdpInEndpoint(_UdpEndpoint):
-    """Listens; replies to the last peer heard from."""
+    """Listens; replies to the last source of a valid MAVLink message."""
 
     def __init__(self, scheme: str, host: str, port: int) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -293,8 +335,9 @@ class UdpInEndpoint(_UdpEndpoint):
 
     @property
     def peer(self) -> tuple[str, int] | None:
-        """The address writes go to (None until a peer has spoken)."""
+        """The address writes go to (None until a peer has sent a valid message)."""
         return self._peer
 
-    def _heard(self, addr: tuple[str, int]) -> None:
-        self._peer = addr
+    def _heard(self, addr: tuple[str, int], datagram: bytes) -> None:
+        if addr != self._peer and contains_message(datagram):
+            self._peer = addr

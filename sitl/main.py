@@ -16,7 +16,7 @@ from pathlib import Path
 
 from hytaq_fw.params import ParamFileError, ParamTable, parse_param_file
 from hytaq_fw.vehicle import all_param_defs
-from sitl.endpoints import open_endpoint
+from sitl.endpoints import open_endpoint, parse_host_port
 from sitl.plant import PlantModel
 from sitl.radio import XbeeLink, open_station_port
 from sitl.rcfile import RcFileError, load_rc_file
@@ -54,13 +54,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--home", default="41.8349,-87.6270,180,0", metavar="LAT,LON,ALT,HDG", help="home location")
     p.add_argument("--no-log", action="store_true", help="no DataFlash log")
     return p
-
-
-def _host_port(text: str, what: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or int(port) > 65535:
-        raise UsageError(f"{what} {text!r}: expected HOST:PORT")
-    return host or "127.0.0.1", int(port)
 
 
 def _offset(url: str, offset: int) -> str:
@@ -128,7 +121,11 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
             rc_script = load_rc_file(args.rc_file)
         except RcFileError as exc:
             raise UsageError(str(exc)) from None
-    tcp_url = "tcp:" + ("%s:%d" % _host_port(args.tcp, "--tcp") if args.tcp else _offset("127.0.0.1:5760", offset))
+    try:
+        tcp_host, tcp_port = parse_host_port(args.tcp or _offset("127.0.0.1:5760", offset), f"--tcp {args.tcp!r}")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    tcp_url = f"tcp:{tcp_host}:{tcp_port}"
     out_urls = ([] if args.no_out else [_offset("udpout:127.0.0.1:14550", offset)]) + list(args.out)
     state_dir = Path(args.state_dir)
     state_dir.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 from hytaq_fw.enums import Severity
 from hytaq_fw.hal import SerialPort
 from hytaq_fw.vehicle import Copter
+from sitl.endpoints import MAX_TCP_CLIENTS, TcpServerEndpoint
 from sitl.hal_sitl import SitlHal
 from sitl.plant import Plant, PlantModel
 from sitl.radio import XbeeLink
@@ -73,6 +74,9 @@ class Simulation:
                                     f"{self.substeps * self.loop_rate_hz} Hz")
         self._next_sim_log_us = 0
         self._last_rc_row: list[int] | None = None
+        self._tcp_servers = [p for p in self.hal.gcs_ports if isinstance(p, TcpServerEndpoint)]
+        self._refused_reported = 0
+        self._next_refused_check_us = 0
         self.sensors.update(self.plant.state, 0, v["WENC_CPR"])
         self._apply_rc(0)
 
@@ -151,8 +155,19 @@ class Simulation:
         if now_us >= self._next_sim_log_us:
             self._next_sim_log_us = now_us + SIM_LOG_PERIOD_US
             self._log_sim(plant.state, clock.micros())
+        if now_us >= self._next_refused_check_us:
+            self._next_refused_check_us = now_us + 1_000_000
+            self._report_refused_clients()
         if fw.reboot_requested:
             self.reboot()
+
+    def _report_refused_clients(self) -> None:
+        """A STATUSTEXT when TCP connections were refused (the client cap) since the last one."""
+        refused = sum(server.refused_clients for server in self._tcp_servers)
+        if refused != self._refused_reported:
+            self.firmware.send_text(Severity.WARNING, f"TCP: {refused - self._refused_reported} client(s) "
+                                    f"refused, {MAX_TCP_CLIENTS} at most")
+            self._refused_reported = refused
 
     def _log_sim(self, s, now_us: int) -> None:
         """The SIM log message: plant truth, beside the firmware's own estimates."""

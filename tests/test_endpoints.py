@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.endpoints import CLIENT_BACKLOG_BYTES, open_endpoint
+from hytaq_fw.mavlink_framing import MAX_FRAME_BYTES
+from sitl.endpoints import (
+    CLIENT_BACKLOG_BYTES,
+    MAX_TCP_CLIENTS,
+    READ_BUDGET_BYTES,
+    open_endpoint,
+    parse_host_port,
+)
+from sitl.simulation import SimOptions, Simulation
 
 M = mavlink
 VEHICLE = M.MAVLink(None, 1, 1)
@@ -152,7 +162,7 @@ def test_tcp_client_that_never_reads_does_not_block_the_others(tcp):
     try:
         # Far more than the stalled client's buffers: writes never block, and
         # the reader, drained now and then, loses nothing.
-        for i in range(writes):
+        for _ in range(writes):
             assert tcp.write(chunk) == len(chunk)
             while True:
                 try:
@@ -269,3 +279,165 @@ def test_address_in_use_is_an_oserror(tcp):
     port = tcp.url.rsplit(":", 1)[1]
     with pytest.raises(OSError):
         open_endpoint(f"tcp:127.0.0.1:{port}")
+
+
+def test_host_port_parsing_is_one_function_for_urls_and_the_command_line():
+    assert parse_host_port("10.0.0.2:5760", "--tcp") == ("10.0.0.2", 5760)
+    assert parse_host_port(":14550", "x") == ("127.0.0.1", 14550)
+    assert parse_host_port("5760", "x") == ("127.0.0.1", 5760)
+    for bad in ("h:", "h:1_0", "h:+5", "h: 5", "h:70000", "h:٥"):
+        with pytest.raises(ValueError, match="--tcp"):
+            parse_host_port(bad, "--tcp")
+
+
+def wait_accepted(ep, count: int) -> None:
+    for _ in range(400):
+        ep.read()
+        if ep.client_count >= count:
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"{ep.client_count} clients accepted, expected {count}")
+
+
+def test_tcp_read_takes_a_bounded_budget_and_the_rest_waits_in_the_kernel(tcp):
+    """A client sending far more than one update's worth: each read takes at
+    most the budget, and every frame still arrives, whole and in order."""
+    port = int(tcp.url.rsplit(":", 1)[1])
+    sender = socket.create_connection(("127.0.0.1", port))
+    enc = M.MAVLink(None, 250, 1)
+    frames = [M.MAVLink_param_request_read_message(1, 1, b"P%d" % i, -1).pack(enc) for i in range(4000)]
+    data = b"".join(frames)
+    try:
+        wait_accepted(tcp, 1)
+        sender.sendall(data)  # the loopback buffers take it all
+        reads = []
+        got = bytearray()
+        for _ in range(5000):
+            chunk = tcp.read()
+            reads.append(len(chunk))
+            got += chunk
+            if len(got) >= len(data):
+                break
+            if not chunk:
+                time.sleep(0.001)
+        assert bytes(got) == data
+        assert max(reads) <= READ_BUDGET_BYTES + MAX_FRAME_BYTES
+        assert len([r for r in reads if r]) >= len(data) // (READ_BUDGET_BYTES + MAX_FRAME_BYTES)
+    finally:
+        sender.close()
+
+
+def test_tcp_client_cap_refuses_extra_connections_and_keeps_descriptors_free(tcp):
+    port = int(tcp.url.rsplit(":", 1)[1])
+    fds_before = len(os.listdir("/proc/self/fd"))
+    socks = []
+    try:
+        for _ in range(MAX_TCP_CLIENTS + 30):
+            socks.append(socket.create_connection(("127.0.0.1", port)))
+            tcp.read()
+        for _ in range(100):
+            tcp.read()
+        assert tcp.client_count == MAX_TCP_CLIENTS
+        assert tcp.refused_clients == 30
+        # The test's own sockets are descriptors of this process too: beyond
+        # them the endpoint holds only its capped clients.
+        assert len(os.listdir("/proc/self/fd")) - fds_before <= len(socks) + MAX_TCP_CLIENTS
+        # A refused client sees its connection closed at once.
+        late = socks[-1]
+        late.settimeout(2.0)
+        assert late.recv(100) == b""
+        # The ones in are served.
+        assert tcp.write(heartbeat(5)) > 0
+        socks[0].settimeout(2.0)
+        assert decode(socks[0].recv(100))[0].custom_mode == 5
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_refused_tcp_clients_are_reported_by_statustext(tmp_path: Path):
+    ep = open_endpoint("tcp:127.0.0.1:0")
+    sim = Simulation(SimOptions(state_dir=tmp_path, log=False), [ep])
+    port = int(ep.url.rsplit(":", 1)[1])
+    socks = []
+    try:
+        for _ in range(MAX_TCP_CLIENTS + 2):
+            socks.append(socket.create_connection(("127.0.0.1", port), timeout=5.0))
+            for _ in range(3):  # the GCS accepts at 50 Hz
+                sim.step()
+        for _ in range(150):  # 1.5 simulated seconds
+            sim.step()
+        texts = [text for _, _, text in sim.firmware.messages]
+        assert f"TCP: 2 client(s) refused, {MAX_TCP_CLIENTS} at most" in texts
+        assert ep.client_count == MAX_TCP_CLIENTS
+    finally:
+        for s in socks:
+            s.close()
+        sim.close()
+        ep.close()
+
+
+def test_tcp_half_closed_client_keeps_receiving_until_it_closes(tcp):
+    port = int(tcp.url.rsplit(":", 1)[1])
+    client = socket.create_connection(("127.0.0.1", port))
+    client.sendall(M.MAVLink_param_request_list_message(1, 1).pack(M.MAVLink(None, 255, 190)))
+    client.shutdown(socket.SHUT_WR)
+    try:
+        assert [m.get_type() for m in pump_read(tcp, 1)] == ["PARAM_REQUEST_LIST"]
+        for _ in range(20):
+            tcp.read()  # sees the end of the client's stream
+        assert tcp.client_count == 1
+        assert tcp.write(heartbeat(7)) > 0
+        client.settimeout(2.0)
+        assert decode(client.recv(100))[0].custom_mode == 7
+    finally:
+        client.close()
+    # Closed fully: the next writes fail and it is dropped.
+    for _ in range(200):
+        tcp.read()
+        tcp.write(heartbeat())
+        if tcp.client_count == 0:
+            break
+        time.sleep(0.001)
+    assert tcp.client_count == 0
+
+
+def test_udpin_a_stray_datagram_without_a_valid_message_never_takes_the_channel():
+    ep = open_endpoint("udpin:127.0.0.1:0")
+    addr = ("127.0.0.1", int(ep.url.rsplit(":", 1)[1]))
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    stray.bind(("127.0.0.1", 0))
+    gcs.settimeout(2.0)
+    enc = M.MAVLink(None, 255, 190)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(enc)
+    bad_crc = bytearray(hb)
+    bad_crc[-1] ^= 0xFF
+
+    def settle():
+        for _ in range(50):
+            ep.read()
+            time.sleep(0.001)
+
+    try:
+        stray.sendto(b"\x00", addr)  # before any peer: still nobody to send to
+        settle()
+        assert ep.peer is None and ep.write(heartbeat()) == 0
+        gcs.sendto(hb, addr)
+        settle()
+        assert ep.peer == gcs.getsockname()
+        for junk in (b"x", b"\xfe", bytes(bad_crc), b"\xfd\xff\x00" * 100):
+            stray.sendto(junk, addr)
+            settle()
+            assert ep.peer == gcs.getsockname(), junk
+        assert ep.write(heartbeat(3)) > 0
+        assert decode(gcs.recv(100))[0].custom_mode == 3
+        # A real ground station on another socket takes over, as with pymavlink.
+        stray.sendto(hb, addr)
+        settle()
+        assert ep.peer == stray.getsockname()
+    finally:
+        ep.close()
+        gcs.close()
+        stray.close()

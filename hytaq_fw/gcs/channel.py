@@ -12,41 +12,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import all as mavlink_all
+from pymavlink.dialects.v20 import all as mavlink_all  # type: ignore[import-untyped]
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.hal import SerialPort
+from hytaq_fw.mavlink_framing import (
+    STX_V1,
+    STX_V2,
+    frame_length,
+    frame_problem,
+    next_marker,
+)
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
-_STX_V1 = mavlink.PROTOCOL_MARKER_V1
-_STX_V2 = mavlink.PROTOCOL_MARKER_V2
-_IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 DROP_REASONS = ("bad_crc", "truncated", "garbage", "unknown_id")
-
-
-def frame_length(buf: bytes | bytearray, start: int) -> int:
-    """Length in bytes of the MAVLink frame whose start marker is at `start`.
-
-    Returns 0 while too few bytes are there to know. The caller guarantees
-    that ``buf[start]`` is a v1 (0xFE) or v2 (0xFD) start marker.
-    """
-    have = len(buf) - start
-    if buf[start] == _STX_V1:
-        return buf[start + 1] + 8 if have >= 2 else 0
-    if have < 3:
-        return 0
-    signature = 13 if buf[start + 2] & _IFLAG_SIGNED else 0
-    return buf[start + 1] + 12 + signature
-
-
-def next_marker(buf: bytes | bytearray, start: int) -> int:
-    """Index of the first start marker at or after `start`, or len(buf)."""
-    v1 = buf.find(b"\xfe", start)
-    v2 = buf.find(b"\xfd", start)
-    if v1 < 0:
-        return v2 if v2 >= 0 else len(buf)
-    return v1 if v2 < 0 or v1 < v2 else v2
 
 
 @dataclass(slots=True)
@@ -71,7 +51,11 @@ class FrameParser:
 
     Unlike pymavlink's own parser, a frame that fails its checksum costs only
     its start byte: scanning resumes inside it, so a truncated frame does not
-    take the next good frame with it.
+    take the next good frame with it. Each start marker is judged by its
+    header and checksum alone (`frame_problem`, in C), and only a frame that
+    passes is copied and decoded, so the work is linear in the bytes fed: at
+    most one checksum over at most ``MAX_FRAME_BYTES`` per byte, one decode per
+    message.
     """
 
     __slots__ = ("_mav", "_buf", "_dropped", "_pending", "_pending_end")
@@ -100,7 +84,7 @@ class FrameParser:
             if self._pending is not None and i >= self._pending_end:
                 self._settle(self._pending)
             b = buf[i]
-            if b != _STX_V1 and b != _STX_V2:
+            if b != STX_V1 and b != STX_V2:
                 j = next_marker(buf, i)
                 if self._pending is not None and j > self._pending_end:
                     self._settle(self._pending)
@@ -111,18 +95,12 @@ class FrameParser:
             length = frame_length(buf, i)
             if length == 0 or n - i < length:
                 break
-            reason = None
-            msg = None
-            if b == _STX_V2 and buf[i + 2] & ~_IFLAG_SIGNED:
-                reason = "bad_crc"
-            else:
+            reason = frame_problem(buf, i, length)
+            if reason is None:
                 try:
                     msg = self._mav.decode(buf[i:i + length])
                 except mavlink.MAVError:
                     reason = "bad_crc"
-                else:
-                    if isinstance(msg, mavlink.MAVLink_unknown):
-                        reason = "unknown_id"
             if reason is not None:
                 if self._pending is None:
                     self._pending = reason
@@ -160,7 +138,7 @@ class Channel:
 
     @property
     def sysid(self) -> int:
-        return self.mav.srcSystem
+        return int(self.mav.srcSystem)
 
     @sysid.setter
     def sysid(self, value: int) -> None:
