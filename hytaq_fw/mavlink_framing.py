@@ -9,9 +9,9 @@ the bytes it looks at, so a parser built on them stays linear in its input.
 The checksum is MAVLink's X.25 CRC (CRC-16/MCRF4XX: polynomial 0x1021,
 reflected, initial value 0xFFFF) over the frame after its start marker, then
 the message's CRC_EXTRA byte. `binascii.crc_hqx` computes the unreflected
-form of that CRC in C; feeding it bit-reversed bytes and bit-reversing its
-16-bit result gives the reflected one, at C speed (pymavlink's own CRC is
-pure Python unless the optional ``fastcrc`` package is installed).
+form of that CRC in C; fed bit-reversed bytes it gives MAVLink's checksum
+with its 16 bits reversed, at C speed (pymavlink's own CRC is pure Python
+unless the optional ``fastcrc`` package is installed).
 """
 
 from __future__ import annotations
@@ -73,45 +73,54 @@ def next_marker(buf: bytes | bytearray, start: int) -> int:
     return len(buf) if found is None else found.start()
 
 
-def _reflect16(value: int) -> int:
-    return (_REVERSED_BITS[value & 0xFF] << 8) | _REVERSED_BITS[value >> 8]
+def header_length(buf: bytes | bytearray, start: int) -> int:
+    """Bytes of the header of the frame whose start marker is at `start`."""
+    return HEADER_V1_BYTES if buf[start] == STX_V1 else HEADER_V2_BYTES
 
 
-def x25_crc(data: bytes | bytearray, crc: int = 0xFFFF) -> int:
-    """MAVLink's X.25 checksum of `data`, continuing from `crc`."""
-    return _reflect16(crc_hqx(data.translate(_REVERSED_BITS), _reflect16(crc)))
-
-
-def frame_problem(buf: bytes | bytearray, start: int, length: int) -> str | None:
-    """Why the complete frame of `length` bytes at `start` is not a message of
-    the dialect (`BAD_CRC`, `UNKNOWN_ID`), or None if it is one.
-
-    Besides a wrong checksum, `BAD_CRC` stands for what no sender produces
-    and nobody can read: a MAVLink 2 incompatibility flag other than
-    "signed", or a payload longer than the message has (MAVLink 2 only
-    shortens payloads). Checked before the checksum, these make most
-    garbage cheap to reject. The signature itself is not checked.
-    """
-    payload = buf[start + 1]
+def _msg_id(buf: bytes | bytearray, start: int) -> int:
     if buf[start] == STX_V1:
-        msg_id = buf[start + 5]
-        end = start + HEADER_V1_BYTES + payload
-    else:
-        if buf[start + 2] & ~IFLAG_SIGNED:
-            return BAD_CRC
-        msg_id = buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16
-        end = start + HEADER_V2_BYTES + payload
-    check = _CHECKS.get(msg_id)
+        return buf[start + 5]
+    return buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16
+
+
+def header_problem(buf: bytes | bytearray, start: int) -> str | None:
+    """Why the complete header at `start` cannot begin a message of the
+    dialect (`BAD_CRC`, `UNKNOWN_ID`), or None if it can.
+
+    `BAD_CRC` stands for what no sender produces and nobody can read: a
+    MAVLink 2 incompatibility flag other than "signed", or a payload longer
+    than the message has (MAVLink 2 only shortens payloads). Checked before
+    the checksum, these make most garbage cheap to reject.
+    """
+    if buf[start] == STX_V2 and buf[start + 2] & ~IFLAG_SIGNED:
+        return BAD_CRC
+    check = _CHECKS.get(_msg_id(buf, start))
     if check is None:
         return UNKNOWN_ID
-    extra, max_payload = check
-    if payload > max_payload:
-        return BAD_CRC
+    return BAD_CRC if buf[start + 1] > check[1] else None
+
+
+def checksum_ok(buf: bytes | bytearray, start: int) -> bool:
+    """Whether the complete frame at `start`, whose header passed
+    `header_problem`, has the right checksum. The signature is not checked."""
+    extra = _CHECKS[_msg_id(buf, start)][0]
+    end = start + header_length(buf, start) + buf[start + 1]
     # Compared in crc_hqx's unreflected form: the register against the
     # received checksum with its bits reversed.
     register = crc_hqx(extra, crc_hqx(buf[start + 1:end].translate(_REVERSED_BITS), 0xFFFF))
     rev = _REVERSED_BITS
-    return None if register == (rev[buf[end]] << 8 | rev[buf[end + 1]]) else BAD_CRC
+    return register == (rev[buf[end]] << 8 | rev[buf[end + 1]])
+
+
+def frame_problem(buf: bytes | bytearray, start: int) -> str | None:
+    """Why the complete frame at `start` is not a message of the dialect
+    (`BAD_CRC`, `UNKNOWN_ID`: see `header_problem`, or a wrong checksum),
+    or None if it is one."""
+    problem = header_problem(buf, start)
+    if problem is not None:
+        return problem
+    return None if checksum_ok(buf, start) else BAD_CRC
 
 
 def contains_message(buf: bytes | bytearray) -> bool:
@@ -120,7 +129,7 @@ def contains_message(buf: bytes | bytearray) -> bool:
     i = next_marker(buf, 0)
     while i < n:
         length = frame_length(buf, i)
-        if length and length <= n - i and frame_problem(buf, i, length) is None:
+        if length and length <= n - i and frame_problem(buf, i) is None:
             return True
         i = next_marker(buf, i + 1)
     return False

@@ -25,10 +25,11 @@ listening endpoint picks a free port, and `url` shows the real one.
 Each `read()` takes at most `READ_BUDGET_BYTES` from the sockets (shared
 fairly among TCP clients; for UDP, plus the datagram that crosses it); the
 rest waits in the kernel for the next call, so a flood costs the vehicle a
-bounded amount of work per ground-station update. TCP input is reassembled
-per client so that `read()` returns whole MAVLink frames, never two
-clients' halves interleaved; UDP datagrams are passed on whole. Bytes
-outside frames pass through for the parser to count. No threads:
+bounded amount of work per ground-station update. Input is reassembled per
+source (TCP client, or UDP address: the last `MAX_UDP_SOURCES`) so that
+`read()` returns whole MAVLink frames, never two sources' halves
+interleaved, and one source's incomplete frame never holds up another's;
+bytes outside frames pass through for the parser to count. No threads:
 everything happens inside `read()` and `write()`.
 """
 
@@ -42,6 +43,8 @@ from hytaq_fw.mavlink_framing import (
     STX_V2,
     contains_message,
     frame_length,
+    header_length,
+    header_problem,
     next_marker,
 )
 
@@ -54,6 +57,8 @@ READ_BUDGET_BYTES = 4096
 #: this cap the endpoints of a process hold a few dozen descriptors at most,
 #: far inside the usual limit of 1024.
 MAX_TCP_CLIENTS = 8
+#: UDP sources whose incomplete trailing frame is kept for reassembly.
+MAX_UDP_SOURCES = 16
 DEFAULT_HOST = "127.0.0.1"
 _LISTEN_BACKLOG = 8
 
@@ -74,7 +79,12 @@ class Endpoint(Protocol):
 
 
 class FrameReassembler:
-    """Holds back a source's incomplete trailing frame until it is complete."""
+    """Holds back a source's incomplete trailing frame until it is complete.
+
+    Only what can begin a message is held back (a header still arriving, or
+    a plausible header whose frame is): bytes that cannot, such as a flood's
+    last 0xFE, pass on at once rather than hold up the frames behind them.
+    """
 
     __slots__ = ("_buf",)
 
@@ -96,8 +106,13 @@ class FrameReassembler:
             if b != STX_V1 and b != STX_V2:
                 i = next_marker(buf, i)
                 continue
+            if n - i < header_length(buf, i):
+                break
+            if header_problem(buf, i) is not None:
+                i = next_marker(buf, i + 1)
+                continue
             length = frame_length(buf, i)
-            if length == 0 or n - i < length:
+            if n - i < length:
                 break
             i += length
         out = bytes(buf[:i])
@@ -260,21 +275,20 @@ class TcpServerEndpoint:
 
 
 class _UdpEndpoint:
-    """Shared datagram handling: the budgeted read, the peer to send to.
-
-    A datagram is passed on whole: MAVLink senders put whole frames in each,
-    so datagrams of different sources never interleave inside a frame.
-    """
+    """Shared datagram handling: the budgeted read, per-source reassembly,
+    the peer to send to."""
 
     def __init__(self, sock: socket.socket, peer: tuple[str, int] | None) -> None:
         self._sock = sock
         self._peer = peer
+        self._framers: dict[tuple[str, int], FrameReassembler] = {}
 
-    def _heard(self, addr: tuple[str, int], datagram: bytes) -> None:
-        """`datagram` came from `addr`."""
+    def _heard(self, addr: tuple[str, int], frames: bytes) -> None:
+        """Whole frames (and stray bytes) `frames` came from `addr`."""
 
     def read(self) -> bytes:
         out = bytearray()
+        framers = self._framers
         while len(out) < READ_BUDGET_BYTES:
             try:
                 # A datagram longer than the budget is cut: MAVLink senders
@@ -285,8 +299,18 @@ class _UdpEndpoint:
             except OSError:
                 # An ICMP error reported on the socket: nothing to read.
                 break
-            self._heard(addr, data)
-            out += data
+            framer = framers.get(addr)
+            if framer is None:
+                if len(framers) >= MAX_UDP_SOURCES:
+                    # The oldest source's partial frame is forgotten.
+                    del framers[next(iter(framers))]
+                framer = framers[addr] = FrameReassembler()
+            frames = framer.feed(data)
+            if framer.idle:
+                del framers[addr]
+            if frames:
+                self._heard(addr, frames)
+                out += frames
         return bytes(out)
 
     def write(self, data: bytes) -> int:
@@ -338,6 +362,6 @@ class UdpInEndpoint(_UdpEndpoint):
         """The address writes go to (None until a peer has sent a valid message)."""
         return self._peer
 
-    def _heard(self, addr: tuple[str, int], datagram: bytes) -> None:
-        if addr != self._peer and contains_message(datagram):
+    def _heard(self, addr: tuple[str, int], frames: bytes) -> None:
+        if addr != self._peer and contains_message(frames):
             self._peer = addr

@@ -441,3 +441,46 @@ def test_udpin_a_stray_datagram_without_a_valid_message_never_takes_the_channel(
         ep.close()
         gcs.close()
         stray.close()
+
+
+def test_tcp_a_request_after_garbage_is_passed_on_at_once(tcp):
+    """What cannot begin a message is not held back waiting for a frame's length
+    (a trailing 0xFE claims 262 bytes): the request behind it arrives now."""
+    port = int(tcp.url.rsplit(":", 1)[1])
+    client = socket.create_connection(("127.0.0.1", port))
+    request = M.MAVLink_param_request_read_message(1, 1, b"FLTMODE1", -1).pack(M.MAVLink(None, 255, 190))
+    try:
+        for junk in (b"\xfe" * 1000, b"\xfd\xff\x00" * 100, b"\xfe"):
+            client.sendall(junk + request)
+            got = bytearray()
+            for _ in range(400):
+                got += tcp.read()
+                if got.endswith(request):
+                    break
+                time.sleep(0.001)
+            assert got.endswith(request), junk[:6]
+    finally:
+        client.close()
+
+
+def test_udp_one_sources_partial_frame_never_holds_up_anothers():
+    ep = open_endpoint("udpin:127.0.0.1:0")
+    addr = ("127.0.0.1", int(ep.url.rsplit(":", 1)[1]))
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    request = M.MAVLink_param_request_read_message(1, 1, b"FLTMODE1", -1).pack(M.MAVLink(None, 255, 190))
+    try:
+        # A plausible start of a 263-byte ENCAPSULATED_DATA frame, never finished.
+        stray.sendto(b"\xfe\xff\x00\x00\x00\x83\x00", addr)
+        gcs.sendto(request, addr)
+        got = bytearray()
+        for _ in range(400):
+            got += ep.read()
+            if request in got:
+                break
+            time.sleep(0.001)
+        assert got == request
+    finally:
+        ep.close()
+        stray.close()
+        gcs.close()

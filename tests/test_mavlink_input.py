@@ -76,18 +76,10 @@ def feed_in_chunks(parser: FrameParser, data: bytes, chunk: int = READ_BUDGET_BY
 
 
 # ------------------------------------------------------------------ checksum and framing
-@given(data=st.binary(max_size=300), start=st.integers(0, 0xFFFF))
-def test_x25_crc_is_pymavlinks_crc(data, start):
-    reference = x25crc_slow()
-    reference.crc = start
-    reference.accumulate(data)
-    assert framing.x25_crc(data, start) == reference.crc
-    assert framing.x25_crc(data) == x25crc_slow(data).crc
-
-
 @given(seed=st.integers(0, 2**32 - 1))
 def test_frame_check_agrees_with_pymavlink_on_random_frames(seed):
-    """Random messages of every kind, MAVLink 1 and 2, one byte spoiled or not.
+    """Random messages of every kind, MAVLink 1 and 2, one byte spoiled or not:
+    the checksum computed with crc_hqx is pymavlink's.
 
     One deliberate difference: a payload longer than its message's is
     refused (pymavlink cuts it), as nobody sends one.
@@ -104,7 +96,7 @@ def test_frame_check_agrees_with_pymavlink_on_random_frames(seed):
         frame = bytearray(header + payload + crc.to_bytes(2, "little"))
     if rng.random() < 0.5:  # spoil a byte after the marker, length and flags
         frame[rng.randrange(3, len(frame))] ^= 1 << rng.randrange(8)
-    problem = framing.frame_problem(frame, 0, framing.frame_length(frame, 0))
+    problem = framing.frame_problem(frame, 0)
     wire_id = frame[5] if frame[0] == 0xFE else int.from_bytes(frame[7:10], "little")
     if frame[1] > framing.MAX_PAYLOAD_BYTES.get(wire_id, 255):
         assert problem == framing.BAD_CRC
@@ -131,12 +123,12 @@ def test_frame_check_on_packed_messages():
     signed = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(signer)
     for frame in (v1, v2, signed):
         assert framing.frame_length(frame, 0) == len(frame)
-        assert framing.frame_problem(frame, 0, len(frame)) is None
+        assert framing.frame_problem(frame, 0) is None
     flipped = bytearray(v2)
     flipped[12] ^= 0x10
-    assert framing.frame_problem(flipped, 0, len(flipped)) == framing.BAD_CRC
+    assert framing.frame_problem(flipped, 0) == framing.BAD_CRC
     unknown = v2_frame(4242, b"\x01\x02", crc_extra=7)
-    assert framing.frame_problem(unknown, 0, len(unknown)) == framing.UNKNOWN_ID
+    assert framing.frame_problem(unknown, 0) == framing.UNKNOWN_ID
     assert framing.contains_message(b"junk\xfe\x01" + v2 + b"\xfd")
     assert not framing.contains_message(bytes(flipped) + unknown + b"\xfe" * 300)
 
@@ -251,3 +243,12 @@ def test_a_flooding_tcp_client_gets_a_bounded_share_and_the_other_is_answered(mo
         flooder.close()
     finally:
         b.close()
+
+
+@pytest.mark.parametrize("junk", [b"\xfe" * 300, b"\xfd\xff\x00" * 100, b"\xfe", b"\xfe\xff\x00\x00\x00"])
+def test_a_request_right_after_garbage_is_decoded_at_once(junk):
+    """Garbage whose header rules it out is not waited for: the request
+    behind it comes out of the same feed (a bare 0xFE claims 262 bytes)."""
+    parser = FrameParser(M.MAVLink(None), dict.fromkeys(DROP_REASONS, 0))
+    msgs = parser.feed(junk + param_request("FLTMODE1"))
+    assert [m.param_id for m in msgs] == ["FLTMODE1"]

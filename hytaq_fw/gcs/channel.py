@@ -19,8 +19,10 @@ from hytaq_fw.hal import SerialPort
 from hytaq_fw.mavlink_framing import (
     STX_V1,
     STX_V2,
+    checksum_ok,
     frame_length,
-    frame_problem,
+    header_length,
+    header_problem,
     next_marker,
 )
 
@@ -34,7 +36,8 @@ class ChannelStats:
     """Counters of one channel.
 
     `dropped` counts input dropped by reason: ``bad_crc`` (a frame failing
-    its checksum or with unknown flags), ``truncated`` (a frame cut short by
+    its checksum, with unknown flags or a payload longer than its
+    message's), ``truncated`` (a frame cut short by
     the start of the next one), ``garbage`` (runs of bytes outside any frame)
     and ``unknown_id`` (a well-formed frame of a message the dialect lacks).
     `tx_dropped` counts frames the port refused (no peer, or its buffer full).
@@ -52,10 +55,10 @@ class FrameParser:
     Unlike pymavlink's own parser, a frame that fails its checksum costs only
     its start byte: scanning resumes inside it, so a truncated frame does not
     take the next good frame with it. Each start marker is judged by its
-    header and checksum alone (`frame_problem`, in C), and only a frame that
-    passes is copied and decoded, so the work is linear in the bytes fed: at
-    most one checksum over at most ``MAX_FRAME_BYTES`` per byte, one decode per
-    message.
+    header, then its checksum (computed in C), and only a frame that passes
+    both is copied and decoded, so the work is linear in the bytes fed: at
+    most one checksum over at most ``MAX_FRAME_BYTES`` per byte, one decode
+    per message.
     """
 
     __slots__ = ("_mav", "_buf", "_dropped", "_pending", "_pending_end")
@@ -92,15 +95,22 @@ class FrameParser:
                     self._dropped["garbage"] += 1
                 i = j
                 continue
-            length = frame_length(buf, i)
-            if length == 0 or n - i < length:
+            # The header alone rejects most garbage, without waiting for the
+            # rest of a frame that cannot be (and holding up what follows).
+            if n - i < header_length(buf, i):
                 break
-            reason = frame_problem(buf, i, length)
+            length = frame_length(buf, i)
+            reason = header_problem(buf, i)
             if reason is None:
-                try:
-                    msg = self._mav.decode(buf[i:i + length])
-                except mavlink.MAVError:
+                if n - i < length:
+                    break
+                if not checksum_ok(buf, i):
                     reason = "bad_crc"
+                else:
+                    try:
+                        msg = self._mav.decode(buf[i:i + length])
+                    except mavlink.MAVError:
+                        reason = "bad_crc"
             if reason is not None:
                 if self._pending is None:
                     self._pending = reason
