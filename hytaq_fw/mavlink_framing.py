@@ -123,13 +123,14 @@ def frame_problem(buf: bytes | bytearray, start: int) -> str | None:
     return None if checksum_ok(buf, start) else BAD_CRC
 
 
-def contains_message(buf: bytes | bytearray) -> bool:
-    """Whether a complete, checksum-valid message of the dialect starts anywhere in `buf`."""
+def first_message(buf: bytes | bytearray, start: int = 0) -> int:
+    """Index of the first complete, checksum-valid message of the dialect at
+    or after `start`, or -1."""
     n = len(buf)
-    i = next_marker(buf, 0)
+    i = next_marker(buf, start)
     while i < n:
         length = frame_length(buf, i)
         if length and length <= n - i and frame_problem(buf, i) is None:
-            return True
+            return i
         i = next_marker(buf, i + 1)
-    return False
+    return -1

@@ -41,7 +41,7 @@ from typing import Protocol
 from hytaq_fw.mavlink_framing import (
     STX_V1,
     STX_V2,
-    contains_message,
+    first_message,
     frame_length,
     header_length,
     header_problem,
@@ -363,5 +363,5 @@ class UdpInEndpoint(_UdpEndpoint):
         return self._peer
 
     def _heard(self, addr: tuple[str, int], frames: bytes) -> None:
-        if addr != self._peer and contains_message(frames):
+        if addr != self._peer and first_message(frames) >= 0:
             self._peer = addr

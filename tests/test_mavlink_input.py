@@ -129,8 +129,9 @@ def test_frame_check_on_packed_messages():
     assert framing.frame_problem(flipped, 0) == framing.BAD_CRC
     unknown = v2_frame(4242, b"\x01\x02", crc_extra=7)
     assert framing.frame_problem(unknown, 0) == framing.UNKNOWN_ID
-    assert framing.contains_message(b"junk\xfe\x01" + v2 + b"\xfd")
-    assert not framing.contains_message(bytes(flipped) + unknown + b"\xfe" * 300)
+    assert framing.first_message(b"junk\xfe\x01" + v2 + b"\xfd") == 6
+    assert framing.first_message(b"junk\xfe\x01" + v2 + b"\xfd", 7) == -1
+    assert framing.first_message(bytes(flipped) + unknown + b"\xfe" * 300) == -1
 
 
 @given(data=st.data())
@@ -245,10 +246,29 @@ def test_a_flooding_tcp_client_gets_a_bounded_share_and_the_other_is_answered(mo
         b.close()
 
 
-@pytest.mark.parametrize("junk", [b"\xfe" * 300, b"\xfd\xff\x00" * 100, b"\xfe", b"\xfe\xff\x00\x00\x00"])
+@pytest.mark.parametrize("junk", [b"\xfe" * 300, b"\xfd\xff\x00" * 100, b"\xfe", b"\xfe\xff\x00\x00\x00",
+                                  b"\xfe\x83" * 100, b"\xfe\xff\x00\x00\x00\x83\x00"])
 def test_a_request_right_after_garbage_is_decoded_at_once(junk):
-    """Garbage whose header rules it out is not waited for: the request
-    behind it comes out of the same feed (a bare 0xFE claims 262 bytes)."""
+    """Garbage is not waited for: the request behind it comes out of the same
+    feed, whether a header rules the garbage out (a bare 0xFE claims 262
+    bytes) or a plausible one (ENCAPSULATED_DATA, 0x83) is cut short by it."""
     parser = FrameParser(M.MAVLink(None), dict.fromkeys(DROP_REASONS, 0))
     msgs = parser.feed(junk + param_request("FLTMODE1"))
     assert [m.param_id for m in msgs] == ["FLTMODE1"]
+
+
+def test_one_clients_cut_frames_never_hold_up_another_clients_request():
+    """After a flood of plausible frame starts on one connection (all read),
+    a ground station on another connection is answered at once."""
+    b = Bench()
+    try:
+        port = int(b.endpoints[0].url.rsplit(":", 1)[1])
+        flooder = socket.create_connection(("127.0.0.1", port))
+        flooder.sendall(b"\xfe\x83" * 5000)
+        gcs = b.tcp_client()
+        b.step(20)  # 10 kB at up to 4 kB per update: all read
+        gcs.mav.param_request_read_send(1, 1, b"WENC_CPR", -1)
+        assert b.wait(gcs, "PARAM_VALUE", max_steps=5) is not None
+        flooder.close()
+    finally:
+        b.close()

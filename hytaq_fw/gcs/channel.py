@@ -20,6 +20,7 @@ from hytaq_fw.mavlink_framing import (
     STX_V1,
     STX_V2,
     checksum_ok,
+    first_message,
     frame_length,
     header_length,
     header_problem,
@@ -103,8 +104,13 @@ class FrameParser:
             reason = header_problem(buf, i)
             if reason is None:
                 if n - i < length:
-                    break
-                if not checksum_ok(buf, i):
+                    # Wait for the rest, unless a whole message already
+                    # starts inside it: then this frame was cut short (and
+                    # another source's message is not held up behind it).
+                    if first_message(buf, i + 1) < 0:
+                        break
+                    reason = "bad_crc"
+                elif not checksum_ok(buf, i):
                     reason = "bad_crc"
                 else:
                     try:
