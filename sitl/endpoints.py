@@ -82,8 +82,9 @@ class FrameReassembler:
     """Holds back a source's incomplete trailing frame until it is complete.
 
     Only what can begin a message is held back (a header still arriving, or
-    a plausible header whose frame is): bytes that cannot, such as a flood's
-    last 0xFE, pass on at once rather than hold up the frames behind them.
+    a plausible header whose frame is, with no whole message inside it yet):
+    bytes that cannot, such as a flood's last 0xFE, pass on at once rather
+    than hold up the frames behind them.
     """
 
     __slots__ = ("_buf",)
@@ -113,7 +114,10 @@ class FrameReassembler:
                 continue
             length = frame_length(buf, i)
             if n - i < length:
-                break
+                if first_message(buf, i + 1) < 0:
+                    break
+                i = next_marker(buf, i + 1)  # cut short by a whole message: pass it on
+                continue
             i += length
         out = bytes(buf[:i])
         del buf[:i]

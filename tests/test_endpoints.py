@@ -450,7 +450,7 @@ def test_tcp_a_request_after_garbage_is_passed_on_at_once(tcp):
     client = socket.create_connection(("127.0.0.1", port))
     request = M.MAVLink_param_request_read_message(1, 1, b"FLTMODE1", -1).pack(M.MAVLink(None, 255, 190))
     try:
-        for junk in (b"\xfe" * 1000, b"\xfd\xff\x00" * 100, b"\xfe"):
+        for junk in (b"\xfe" * 1000, b"\xfd\xff\x00" * 100, b"\xfe", b"\xfe\x83" * 100):
             client.sendall(junk + request)
             got = bytearray()
             for _ in range(400):
