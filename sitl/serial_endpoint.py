@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from hytaq_fw.gcs.channel import frame_length, next_marker
+from hytaq_fw.mavlink_framing import frame_length, next_marker
 from sitl.endpoints import FrameReassembler
 from sitl.radio.transport import PtyPort, is_stale_pty_link
 
