@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench range clean
+.PHONY: run lint test test-fast bench range clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,18 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/hytaq-sitl $(ARGS)
 
-test: $(STAMP)
+# Static checks; the files mypy checks are listed in pyproject.toml ([tool.mypy] files).
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+
+# Everything: lint first, then the whole suite.
+test: lint
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# The inner loop: no emulator process, no third-party client, nothing slow.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not e2e and not peer and not slow" $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench.py

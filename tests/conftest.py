@@ -1,13 +1,24 @@
-"""Test-suite settings: property tests replay the same examples in CI."""
+"""Test-suite settings: property tests replay the same examples in CI; the plugin's fixtures mark e2e."""
 
 from __future__ import annotations
 
 import os
 
+import pytest
 from hypothesis import settings
+
+#: The pytest plugin's fixtures that start a hytaq-sitl process.
+_EMULATOR_FIXTURES = {"hytaq_vehicle", "hytaq_sitl"}
 
 # Locally hypothesis explores new examples on every run; under CI it draws
 # them from a fixed seed, so a run is repeatable (and a failure reproducible).
 settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A test that uses the plugin's emulator fixtures is end to end, wherever it lives."""
+    for item in items:
+        if _EMULATOR_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.e2e)

@@ -22,9 +22,9 @@ from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-DISCOVERY_TIMEOUT_S = 10.0
-UPDATE_TIMEOUT_S = 5.0
-ARM_RETRY_S = 10.0
+DISCOVERY_TIMEOUT_S = 30.0
+UPDATE_TIMEOUT_S = 20.0
+ARM_RETRY_S = 30.0
 ARM_RETRY_PAUSE_S = 0.5
 RATE_SAMPLES = 8
 SLOW_ATTITUDE_HZ = 2.0

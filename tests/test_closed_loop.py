@@ -84,6 +84,7 @@ def test_yaw_stick_turns_at_the_commanded_rate(tmp_path):
     assert yaw_change is not None
 
 
+@pytest.mark.slow
 def test_mission_flies_rolls_and_lands(tmp_path):
     rows = (
         "0,1500,1500,1000,1500,1000\n" + ARM +

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 from pymavlink import DFReader
 
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 

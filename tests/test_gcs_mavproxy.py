@@ -15,7 +15,7 @@ from mavproxy_helper import MAVPROXY, MavProxy
 
 HARNESS = Path(__file__).with_name("gcs_harness.py")
 
-pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")
+pytestmark = [pytest.mark.peer, pytest.mark.slow, pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
 
 
 @pytest.fixture

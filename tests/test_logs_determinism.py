@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from pymavlink import DFReader
 
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "examples" / "demo_mission.csv"
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"

@@ -15,7 +15,7 @@ import pytest
 from mavproxy_helper import MAVPROXY, MavProxy
 from sitl_process import M, MODES, Link, Sitl, free_port
 
-pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")
+pytestmark = [pytest.mark.e2e, pytest.mark.peer, pytest.mark.slow, pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
 SPEEDUP = 5.0  # fast, but slow enough for MAVProxy to keep up with the telemetry
 
 

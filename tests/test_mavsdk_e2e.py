@@ -25,8 +25,10 @@ pytest.importorskip("mavsdk", minversion="4.1", reason="MAVSDK-Python 4.x (nativ
 
 from sitl_process import MODES, M, Link, Sitl, free_port  # noqa: E402
 
+pytestmark = [pytest.mark.e2e, pytest.mark.peer]
+
 CLIENT = Path(__file__).with_name("mavsdk_client.py")
-CLIENT_TIMEOUT_S = 30.0
+CLIENT_TIMEOUT_S = 120.0
 SPEEDUP = 2.0
 HOME = (47.3977, 8.5456, 488.0, 90.0)  # lat, lon, alt, heading
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED

@@ -14,6 +14,8 @@ from sitl import range_model as rm
 from sitl.plant import PlantModel
 from sitl.plant.model import DEFAULT_MODEL_PATH
 
+pytestmark = pytest.mark.slow  # each run of the tool takes seconds
+
 ROOT = Path(__file__).resolve().parents[1]
 TOOL = ROOT / "tools" / "range_analysis.py"
 

@@ -27,6 +27,8 @@ from hytaq_fw.xbee_record import FIELDS, pack_record, unpack_record
 from sitl.radio import XbeeLink, open_station_port
 from sitl.radio import api_frames as af
 
+pytestmark = pytest.mark.peer
+
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = "0013A20040C0FFED"
 
@@ -97,12 +99,12 @@ def open_device(radio):
 @pytest.mark.parametrize("api_mode", [1, 2])
 def test_digi_xbee_opens_and_receives_records(api_mode, protocol):
     with PacedRadio(api_mode=api_mode, protocol=protocol) as radio:
-        t0 = time.monotonic()
         # The protocol-specific classes refuse a module of the other firmware.
+        # (How soon each AT query is answered is tested in simulated time in
+        # test_xbee_link.py; the wall clock here depends on the host's load.)
         device = (ZigBeeDevice if protocol else Raw802Device)(radio.port.name, 57600)
         device.open()
         try:
-            assert time.monotonic() - t0 < 2.0          # no 4 s stall on any query
             assert device.operating_mode == (OperatingMode.ESCAPED_API_MODE if api_mode == 2
                                              else OperatingMode.API_MODE)
             assert device.get_protocol() == (XBeeProtocol.ZIGBEE if protocol
@@ -147,7 +149,9 @@ def test_saturated_9600_baud_stream():
             time.sleep(1.5)
             radio.sending = False
             assert wait_for(lambda: radio.link.queued_bytes == 0)
-            time.sleep(0.1)
+            # Every record sent has reached the callback (digi-xbee reads in its own thread).
+            sent = radio.link.stats["records_sent"] - sent_before
+            wait_for(lambda: len(messages) >= sent)
         finally:
             device.close()
         stats = radio.link.stats

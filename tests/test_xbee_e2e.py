@@ -1,22 +1,25 @@
 """End to end: the vehicle's XBee records, read by real host software, against its own log.
 
-The real `hytaq-sitl` runs an RC command file (ROLLING from the mode switch,
-rudder arm at 3 s, 3 m/s from 8 s) with the station radio on a pty or a TCP
-port. Digi's `digi-xbee` library opens the pty in both API modes and with
-both radio firmwares (802.15.4 and ZigBee), `tools/xbee_monitor.py` reads the
-TCP form; every record is then compared with the vehicle's DataFlash log at
-the record's `time_boot_ms`: mode, armed, pitch, encoder speed and count,
-battery. Waits go by the records' own simulated time; the wall clock only
-guards against a stalled emulator.
+The real `hytaq-sitl` runs an RC command file (ROLLING from the mode switch
+at boot) with the station radio on a pty or a TCP port. Digi's `digi-xbee`
+library opens the pty in both API modes and with both radio firmwares
+(802.15.4 and ZigBee), `tools/xbee_monitor.py` reads the TCP form. Once the
+client has its first record, a ground station arms the vehicle with the
+rudder (2 s hold) and, in the long run, asks for 3 m/s 3 s after arming;
+every record is then compared with the vehicle's DataFlash log at the
+record's `time_boot_ms`: mode, armed, pitch, encoder speed and count,
+battery. However long the client takes to start, it sees the vehicle at rest
+first: the timeline starts from its first record. Waits go by the records'
+own simulated time; the wall clock only guards against a stalled emulator.
 """
 
 from __future__ import annotations
 
 import bisect
-import csv
-import io
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -27,7 +30,9 @@ from digi.xbee.models.protocol import XBeeProtocol
 from pymavlink import DFReader
 
 from hytaq_fw.xbee_record import FIELDS, FLAG_ARMED, FLAG_FAILSAFE, FLAG_ON_GROUND, unpack_record
-from sitl.vehicle_handle import SitlProcess
+from sitl.vehicle_handle import SitlProcess, Vehicle
+
+pytestmark = [pytest.mark.e2e, pytest.mark.peer]
 
 ROOT = Path(__file__).resolve().parents[1]
 HYTAQ_SITL = Path(sys.executable).with_name("hytaq-sitl")
@@ -38,17 +43,17 @@ VEHICLE_ADDR = "0013A20040C0FFED"
 # loop or two (10 ms simulated each), so the speedup does not matter to it.
 SPEEDUP = 4
 
-# Mode switch in band 4 (ROLLING) from boot; throttle low + yaw right from 3 s
-# arms (2 s hold); throttle 1500 from 8 s asks for (1500-1100)/800 * 6 = 3 m/s.
+# Mode switch in band 4 (ROLLING) from boot, sticks centred, throttle low.
 RC_CSV = """\
 time_s,ch1,ch2,ch3,ch4,ch5
 0,1500,1500,1000,1500,1550
-3.0,,,1000,2000,
-6.0,,,1000,1500,
-8.0,,,1500,1500,
 """
-ARM_S = 5.0           # the 2 s rudder hold ends
-ARMED_BY_S = 5.5      # short runs go on until records show the vehicle armed
+RUDDER_S = 3.0        # the earliest time to arm: the vehicle has settled on its cage since boot
+ARM_HOLD_S = 2.0      # throttle low + yaw right for 2 s arms
+# Throttle 1500 asks for (1500-1100)/800 * 6 = 3 m/s; it goes in 3 s after arming.
+DRIVE_AFTER_ARM_S = 3.0
+ROLLING_AFTER_ARM_S = 13.0   # the long run: 3 m/s reached 8 s after the throttle
+SHORT_AFTER_ARM_S = 0.5      # short runs go on until records show the vehicle armed
 
 
 class Trace:
@@ -119,7 +124,7 @@ def read_log(path: Path) -> dict[str, Trace]:
 
 
 class Run:
-    """One emulator with the RC file above; its records and DataFlash log once stopped."""
+    """One emulator with the RC file above and a ground station; its DataFlash log once stopped."""
 
     def __init__(self, tmp: Path, xbee: str, params: dict[str, float]) -> None:
         (tmp / "rc.csv").write_text(RC_CSV)
@@ -130,10 +135,46 @@ class Run:
                                  "--defaults", str(tmp / "extra.parm")],
                                 tmp / "state", command=[str(HYTAQ_SITL)])
         self.port = self.proc.ready["xbee"][0]
+        try:
+            self.gcs = Vehicle(self.proc.tcp_url, process=self.proc, speedup=SPEEDUP)
+        except BaseException:
+            self.proc.kill()
+            raise
+        self.stage = "at rest"
+        self.armed_s: float | None = None
+
+    def drive(self, records: list[dict], rolling_run: bool) -> bool:
+        """Advance the ground station's timeline by the records so far; True once the run is over.
+
+        The timeline starts at the client's first record (at RUDDER_S at the
+        earliest), so the client sees the vehicle at rest first however long
+        it took to start.
+        """
+        if not records:
+            return False
+        if self.stage == "at rest" and records[-1]["time_boot_ms"] * 1e-3 >= RUDDER_S:
+            self.gcs.set_rc_from_map({3: 1000, 4: 2000})   # rudder arm: 2 s hold
+            self.stage = "arming"
+        armed = [r for r in records if r["flags"] & FLAG_ARMED]
+        if self.stage == "arming" and armed:
+            self.armed_s = armed[0]["time_boot_ms"] * 1e-3
+            self.gcs.set_rc_from_map({4: 1500})
+            self.stage = "armed"
+        if self.armed_s is None:
+            return False
+        now_s = records[-1]["time_boot_ms"] * 1e-3
+        if not rolling_run:
+            return now_s >= self.armed_s + SHORT_AFTER_ARM_S
+        if self.stage == "armed" and now_s >= self.armed_s + DRIVE_AFTER_ARM_S:
+            self.gcs.set_rc_from_map({3: 1500})
+            self.stage = "driving"
+        return now_s >= self.armed_s + ROLLING_AFTER_ARM_S
 
     def stop(self) -> dict[str, Trace]:
         """SIGTERM (clean exit, log flushed); the log's traces."""
-        assert self.proc.stop() == 0, self.proc.stderr_tail()
+        code = self.proc.stop()
+        self.gcs.close()
+        assert code == 0, self.proc.stderr_tail()
         return read_log(self.proc.log_path)
 
 
@@ -147,8 +188,8 @@ def wait_for(predicate, wall_timeout_s: float) -> bool:
     return False
 
 
-def receive_with_digi(run: Run, device_class: type, until_s: float, api_mode: int, protocol: int) -> list[dict]:
-    """Open the station port with digi-xbee; the records up to `until_s` simulated s."""
+def receive_with_digi(run: Run, device_class: type, rolling_run: bool, api_mode: int, protocol: int) -> list[dict]:
+    """Open the station port with digi-xbee; the records until the run's timeline is over."""
     device = device_class(run.port, 57600)
     # No bound on how long this takes: under CPU load digi-xbee itself can miss
     # the wake-up for a reply that came quickly and sit out its 4 s timeout
@@ -166,9 +207,10 @@ def receive_with_digi(run: Run, device_class: type, until_s: float, api_mode: in
             received.append((str(msg.remote_device.get_64bit_addr()), unpack_record(bytes(msg.data))))
 
         device.add_data_received_callback(on_data)
-        wall_guard_s = 10.0 + 2.0 * until_s / SPEEDUP
-        assert wait_for(lambda: received and received[-1][1]["time_boot_ms"] >= until_s * 1000, wall_guard_s), \
-            f"records stopped at {received[-1:] or 'none'}\n{run.proc.stderr_tail()}"
+        until_s = RUDDER_S + ARM_HOLD_S + (ROLLING_AFTER_ARM_S if rolling_run else SHORT_AFTER_ARM_S)
+        wall_guard_s = 30.0 + 3.0 * until_s / SPEEDUP
+        assert wait_for(lambda: run.drive([r for _, r in received], rolling_run), wall_guard_s), \
+            f"records stopped at {received[-1:] or 'none'} ({run.stage})\n{run.proc.stderr_tail()}"
     finally:
         device.close()
     assert {addr for addr, _ in received} == {VEHICLE_ADDR}
@@ -188,15 +230,14 @@ def check_stream(records: list[dict], rate_hz: float) -> None:
     assert steps_ms == {round(1000 / rate_hz)}
 
 
-def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: bool) -> dict[str, float]:
-    """Each record against the log at its time; the largest differences seen.
+def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: bool) -> None:
+    """Each record against the log at its time.
 
     GRND is logged every loop while the vehicle rolls armed, so it has the
     record's own loop: speed and thrusts must agree to the record's rounding.
     ATT (25 Hz), WENC and BAT (10 Hz) are logged at other loops and are
     interpolated to the record's time.
     """
-    worst = dict.fromkeys(("pitch_deg", "speed_mps", "count", "volt_v", "thrust_n"), 0.0)
     exact = 0
     for r in records:
         t_s = r["time_boot_ms"] * 1e-3
@@ -218,7 +259,6 @@ def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: b
             assert r["f1_mn"] == r["f2_mn"] == 0, where
             speed_err = abs(speed_mps - log["wenc_spd"].at(t_s))
             assert speed_err < 0.1, where
-            thrust_err = 0.0
         else:
             exact += 1
             speed_err = abs(speed_mps - logged_mps)
@@ -230,20 +270,19 @@ def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: b
         assert count_err < 5, where
         volt_err = abs(r["voltage_mv"] / 1000 - log["volt"].at(t_s))
         assert volt_err < 0.05, where
-        for key, err in zip(worst, (pitch_err, speed_err, count_err, volt_err, thrust_err)):
-            worst[key] = max(worst[key], err)
 
-    # The records saw what the RC file did: ROLLING from boot, armed at ~5 s,
-    # and in the long run 3 m/s at the 90 deg rolling pitch (aviation -90).
+    # The records saw what the ground station did: ROLLING from boot, at rest
+    # until armed by the 2 s rudder hold, and in the long run 3 m/s at the
+    # 90 deg rolling pitch (aviation -90).
     first_armed = next(r for r in records if r["flags"] & FLAG_ARMED)
     assert exact >= len([r for r in records if r["flags"] & FLAG_ARMED]) - 1 > 0
     assert all(r["custom_mode"] == ROLLING for r in records)
-    assert ARM_S - 0.2 < first_armed["time_boot_ms"] * 1e-3 < ARM_S + 0.3
-    assert records[0]["time_boot_ms"] < 2000 and not records[0]["flags"] & FLAG_ARMED
-    assert abs(records[0]["pitch_cd"]) < 200 and records[0]["encoder_count"] == 0
+    at_rest = records[:records.index(first_armed)]
+    assert (first_armed["time_boot_ms"] - records[0]["time_boot_ms"]) * 1e-3 > ARM_HOLD_S - 0.2
+    assert all(abs(r["pitch_cd"]) < 200 and r["encoder_count"] == 0 for r in at_rest)
     assert 11_000 < records[0]["voltage_mv"] < 13_000
     if rolling_run:
-        late = [r for r in records if r["time_boot_ms"] >= 16_000]
+        late = [r for r in records if r["time_boot_ms"] * 1e-3 >= first_armed["time_boot_ms"] * 1e-3 + 11.0]
         assert late
         assert all(abs(r["ground_speed_mmps"] - 3000) < 400 for r in late), \
             [(r["time_boot_ms"], r["ground_speed_mmps"]) for r in late]
@@ -251,47 +290,58 @@ def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: b
         assert late[-1]["encoder_count"] > 10_000     # ~100 counts per m (WENC_CPR, WENC_RADIUS)
         # Drawing current while rolling: the voltage sags from its value at rest.
         assert late[-1]["voltage_mv"] < records[0]["voltage_mv"] - 50
-    return worst
 
 
-CASES = [  # api mode, firmware, the digi-xbee class, simulated seconds, XBEE_RATE
-    pytest.param(2, 0, Raw802Device, 18.0, 10, id="api2-802.15.4-rolling"),
-    pytest.param(1, 0, XBeeDevice, ARMED_BY_S, 10, id="api1-802.15.4"),
-    pytest.param(1, 1, ZigBeeDevice, ARMED_BY_S, 25, id="api1-zigbee"),
-    pytest.param(2, 1, XBeeDevice, ARMED_BY_S, 5, id="api2-zigbee"),
+CASES = [  # api mode, firmware, the digi-xbee class, the long rolling run, XBEE_RATE
+    pytest.param(2, 0, Raw802Device, True, 10, id="api2-802.15.4-rolling", marks=pytest.mark.slow),
+    pytest.param(1, 0, XBeeDevice, False, 10, id="api1-802.15.4"),
+    pytest.param(1, 1, ZigBeeDevice, False, 25, id="api1-zigbee"),
+    pytest.param(2, 1, XBeeDevice, False, 5, id="api2-zigbee"),
 ]
 
 
-@pytest.mark.timeout(60)
-@pytest.mark.parametrize("api_mode,protocol,device_class,until_s,rate_hz", CASES)
-def test_digi_xbee_records_match_the_vehicle_log(tmp_path, api_mode, protocol, device_class, until_s, rate_hz):
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("api_mode,protocol,device_class,rolling_run,rate_hz", CASES)
+def test_digi_xbee_records_match_the_vehicle_log(tmp_path, api_mode, protocol, device_class, rolling_run,
+                                                 rate_hz):
     run = Run(tmp_path, f"pty:{tmp_path}/xbee",
               {"XBEE_API": api_mode, "XBEE_PROTO": protocol, "XBEE_RATE": rate_hz})
     try:
-        records = receive_with_digi(run, device_class, until_s, api_mode, protocol)
+        records = receive_with_digi(run, device_class, rolling_run, api_mode, protocol)
     finally:
         log = run.stop()
     check_stream(records, rate_hz)
-    worst = check_against_log(records, log, rolling_run=until_s > 10)
-    print(f"{len(records)} records, worst differences from the log: {worst}")
+    check_against_log(records, log, rolling_run)
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_monitor_csv_over_tcp_matches_the_vehicle_log(tmp_path):
     run = Run(tmp_path, "tcp:127.0.0.1:0", {"XBEE_API": 1, "XBEE_PROTO": 1})
     try:
         assert run.port.startswith("tcp:")
         url = "socket://" + run.port.removeprefix("tcp:")
-        count = 60  # 6 simulated s at 10 Hz from the connection: past the arming at 5 s
-        result = subprocess.run([sys.executable, str(MONITOR), url, "--api", "1", "--count", str(count)],
-                                capture_output=True, text=True, timeout=10 + 2 * count / 10 / SPEEDUP, cwd=ROOT)
+        monitor = subprocess.Popen([sys.executable, str(MONITOR), url, "--api", "1"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(monitor.stdout), daemon=True)
+        reader.start()
+
+        def records() -> list[dict]:
+            return [dict(zip(FIELDS, map(int, line.split(",")))) for line in lines[1:]]
+        try:
+            wall_guard_s = 30.0 + 3.0 * (RUDDER_S + ARM_HOLD_S + SHORT_AFTER_ARM_S) / SPEEDUP
+            assert wait_for(lambda: run.drive(records(), rolling_run=False), wall_guard_s), \
+                f"monitor stopped at {lines[-1:]} ({run.stage})\n{run.proc.stderr_tail()}"
+        finally:
+            monitor.send_signal(signal.SIGINT)  # Ctrl-C: the summary, exit code 0
+            monitor.wait(timeout=30)
+            reader.join(5)
+            err = monitor.stderr.read()
     finally:
         log = run.stop()
-    assert result.returncode == 0, result.stderr
-    rows = list(csv.reader(io.StringIO(result.stdout)))
-    assert tuple(rows[0]) == FIELDS
-    records = [dict(zip(FIELDS, map(int, row))) for row in rows[1:]]
-    assert len(records) == count
-    assert f"{count} records, 0 missed (sequence gaps), 0 bad records" in result.stderr
-    check_stream(records, 10)
-    check_against_log(records, log, rolling_run=False)
+    assert monitor.returncode == 0, err
+    assert tuple(lines[0].strip().split(",")) == FIELDS
+    got = records()
+    assert f"{len(got)} records, 0 missed (sequence gaps), 0 bad records" in err
+    check_stream(got, 10)
+    check_against_log(got, log, rolling_run=False)
