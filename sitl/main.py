@@ -128,7 +128,7 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
             rc_script = load_rc_file(args.rc_file)
         except RcFileError as exc:
             raise UsageError(str(exc)) from None
-    tcp_url = "tcp:" + ("%s:%d" % _host_port(args.tcp, "--tcp") if args.tcp else _offset("127.0.0.1:5760", offset))
+    tcp_url = "tcp:" + ("{}:{}".format(*_host_port(args.tcp, "--tcp")) if args.tcp else _offset("127.0.0.1:5760", offset))
     out_urls = ([] if args.no_out else [_offset("udpout:127.0.0.1:14550", offset)]) + list(args.out)
     state_dir = Path(args.state_dir)
     state_dir.mkdir(parents=True, exist_ok=True)

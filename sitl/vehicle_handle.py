@@ -213,7 +213,7 @@ class SitlProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-                raise SitlError(f"hytaq-sitl ignored signal {sig} for {timeout_s:g} s\n{self.stderr_tail()}")
+                raise SitlError(f"hytaq-sitl ignored signal {sig} for {timeout_s:g} s\n{self.stderr_tail()}") from None
         return self._finish()
 
     def wait(self, timeout_s: float) -> int:

@@ -8,11 +8,10 @@ with an independent MAVLink implementation.
 
 from __future__ import annotations
 
-from typing import Any
-
 import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
+from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

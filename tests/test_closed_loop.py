@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
+from closed_loop import ARM, fly, mean
 from pymavlink.DFReader import DFReader_binary
 
-from closed_loop import ARM, fly, mean
 from sitl.plant import PlantModel
 
 MODEL = PlantModel.load()

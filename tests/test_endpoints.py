@@ -152,7 +152,7 @@ def test_tcp_client_that_never_reads_does_not_block_the_others(tcp):
     try:
         # Far more than the stalled client's buffers: writes never block, and
         # the reader, drained now and then, loses nothing.
-        for i in range(writes):
+        for _i in range(writes):
             assert tcp.write(chunk) == len(chunk)
             while True:
                 try:

@@ -10,8 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from hytaq_fw.ahrs import PARAMS as AHRS_PARAMS, Ahrs
-from hytaq_fw.motors import PARAMS as MOTOR_PARAMS, Mixer, ThrustCurve, pair_thrusts_for_rolling
+from hytaq_fw.ahrs import PARAMS as AHRS_PARAMS
+from hytaq_fw.ahrs import Ahrs
+from hytaq_fw.motors import PARAMS as MOTOR_PARAMS
+from hytaq_fw.motors import Mixer, ThrustCurve, pair_thrusts_for_rolling
 from hytaq_fw.params import ParamTable, ParamType
 from hytaq_fw.pid import Pid
 from hytaq_fw.scheduler import Scheduler, Task

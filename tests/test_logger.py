@@ -80,7 +80,7 @@ def _expected(fmt: str, v):
 
 def _record_values(msg: LogMessage, time_us: int, k: int) -> tuple:
     values = [time_us]
-    for i, (label, fmt, _u, _m) in enumerate(msg.fields[1:], start=1):
+    for i, (_label, fmt, _u, _m) in enumerate(msg.fields[1:], start=1):
         values.append(_value(fmt, k + i))
     if msg.name == "GPS":  # a valid GPS time so that DFReader can set a UTC time base
         values[3], values[4] = GPS_WEEK_MS, GPS_WEEK

@@ -20,8 +20,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
-from sitl_process import (GCS_SYSID, M, MODES, Link, Sitl, free_port, median_p99,
-                          port_in_use)
+from sitl_process import GCS_SYSID, MODES, Link, M, Sitl, free_port, median_p99, port_in_use
 
 pytestmark = pytest.mark.e2e
 
@@ -422,7 +421,7 @@ def test_malformed_input_never_stops_the_channel(link):
     junk = [b"\x00" * 100, bytes(range(256)), b"\xfd\xff" + b"\x55" * 40, bytes(bad_crc),
             ping2[:9], b"\xfe\x09", b"\xfd\x05\x00\x00\x00\xff\x01\xde\xc0\x0e" + b"\x01" * 7,
             b"hello vehicle\r\n" * 20]
-    for i in range(3):
+    for _i in range(3):
         for chunk in junk:
             link.write(chunk)
         # A good frame right after junk and a truncated frame: v1 and v2 both answered.
@@ -709,7 +708,7 @@ def test_real_time_rates_and_command_latency(tmp_path):
 
         rng = random.Random(1)
         latencies_ms = []
-        for i in range(100):
+        for _i in range(100):
             time.sleep(rng.uniform(0.0, 0.02))  # commands arrive at any phase of the 50 Hz GCS task
             t = time.perf_counter()
             ack = link.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, MODES["STABILIZE"])

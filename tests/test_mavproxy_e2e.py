@@ -13,7 +13,7 @@ import re
 
 import pytest
 from mavproxy_helper import MAVPROXY, MavProxy
-from sitl_process import M, MODES, Link, Sitl, free_port
+from sitl_process import MODES, Link, M, Sitl, free_port
 
 pytestmark = [pytest.mark.e2e, pytest.mark.peer, pytest.mark.slow, pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
 SPEEDUP = 5.0  # fast, but slow enough for MAVProxy to keep up with the telemetry

@@ -23,7 +23,7 @@ import pytest
 
 pytest.importorskip("mavsdk", minversion="4.1", reason="MAVSDK-Python 4.x (native) not installed")
 
-from sitl_process import MODES, M, Link, Sitl, free_port  # noqa: E402
+from sitl_process import MODES, Link, M, Sitl, free_port  # noqa: E402
 
 pytestmark = [pytest.mark.e2e, pytest.mark.peer]
 

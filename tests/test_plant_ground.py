@@ -139,7 +139,7 @@ def test_resistance_never_reverses_rolling_or_turning(model, crr):
     plant.state.thrust_n[:] = [0.0] * 4
     plant.ground.psid = 2.0
     stopped_at = None
-    for i in range(int(6.0 / DT)):
+    for _i in range(int(6.0 / DT)):
         st = plant.step([1000] * 4, DT)
         psi_rate = st.r_radps * math.cos(st.theta_rad) + st.p_radps * math.sin(st.theta_rad)
         assert st.ground_speed_mps >= 0.0 and psi_rate >= 0.0

@@ -17,8 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from digi.xbee.devices import (Raw802Device, RemoteRaw802Device, RemoteZigBeeDevice,
-                               XBeeDevice, ZigBeeDevice)
+from digi.xbee.devices import Raw802Device, RemoteRaw802Device, RemoteZigBeeDevice, XBeeDevice, ZigBeeDevice
 from digi.xbee.models.address import XBee16BitAddress, XBee64BitAddress
 from digi.xbee.models.mode import OperatingMode
 from digi.xbee.models.protocol import XBeeProtocol
@@ -206,7 +205,7 @@ def run_monitor(url, *args, timeout=20):
 def test_monitor_csv_over_tcp(api_mode, protocol):
     with PacedRadio("tcp:127.0.0.1:0", api_mode=api_mode, protocol=protocol,
                     record_hz=50.0) as radio:
-        url = "socket://127.0.0.1:%d" % radio.port.address[1]
+        url = f"socket://127.0.0.1:{radio.port.address[1]}"
         first = run_monitor(url, "--api", str(api_mode), "--count", "15")
         # The radio goes on after the first monitor leaves; a second one connects.
         second = run_monitor(url, "--api", str(api_mode), "--count", "5")

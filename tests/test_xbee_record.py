@@ -8,8 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hytaq_fw.xbee_record import (FIELDS, RECORD_SIZE, RecordError, crc16_ccitt_false,
-                                  pack_record, unpack_record)
+from hytaq_fw.xbee_record import FIELDS, RECORD_SIZE, RecordError, crc16_ccitt_false, pack_record, unpack_record
 
 # (offset, struct code, keyword) straight from the table in XBEE.md.
 LAYOUT = [

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print("plant step (us):          aerial %.1f   ground %.1f" % (step["aerial"], step["ground"]))
+    print(f"plant step (us):          aerial {step['aerial']:.1f}   ground {step['ground']:.1f}")
     for key, label in (("plant_only_sim_s_per_cpu_s", "plant alone"),
                        ("firmware_plant_sim_s_per_cpu_s", "firmware + plant"),
                        ("full_stack_sim_s_per_cpu_s", "full stack")):

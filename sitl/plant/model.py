@@ -7,10 +7,10 @@ defaults); the code holds none. Units are in the key names.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
 
 from .battery import BatteryModel
 from .propulsion import Propulsion
@@ -116,7 +116,7 @@ class PlantModel:
         return crr
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "PlantModel":
+    def load(cls, path: str | Path | None = None) -> PlantModel:
         """Read a model file (default ``params/hytaq_model.json``).
 
         Raises ``ValueError`` naming the file for a missing or unknown key.
@@ -129,7 +129,7 @@ class PlantModel:
             raise ValueError(f"{path}: bad plant model file: {exc!r}") from exc
 
     @classmethod
-    def _from_dict(cls, d: dict, source: str) -> "PlantModel":
+    def _from_dict(cls, d: dict, source: str) -> PlantModel:
         def section(name: str) -> dict:
             return {k: v for k, v in d[name].items() if k != "comment"}
 

@@ -13,7 +13,7 @@ show as the spikes a real IMU sees.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from .aerial import AerialDynamics
 from .battery import Battery

@@ -60,7 +60,7 @@ class PlantState:
     consumed_mah: float = 0.0
     consumed_energy_j: float = 0.0
 
-    def snapshot(self) -> "PlantState":
+    def snapshot(self) -> PlantState:
         """An independent copy (the thrust list included)."""
         copy = PlantState(**{name: getattr(self, name) for name in self.__slots__})
         copy.thrust_n = list(self.thrust_n)
