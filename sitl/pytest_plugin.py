@@ -27,7 +27,7 @@ from sitl.main import DEFAULT_PARAMS
 from sitl.vehicle_handle import SitlProcess, Vehicle
 
 DEFAULT_SPEEDUP = 10.0
-_RUNNING = pytest.StashKey[list]()
+_RUNNING = pytest.StashKey[list["SitlVehicle"]]()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -144,7 +144,8 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     """Add every emulator's stderr to the report of a failed test."""
     report = yield
     if report.failed and call.when != "teardown":  # teardown failures carry the stderr already
-        for n, vehicle in enumerate(item.stash.get(_RUNNING, []), start=1):
+        running: list[SitlVehicle] = item.stash.get(_RUNNING, [])
+        for n, vehicle in enumerate(running, start=1):
             report.sections.append((f"hytaq-sitl {n} stderr ({vehicle.process.state_dir})",
                                     vehicle.process.stderr_text() or "(empty)"))
     return report

@@ -24,6 +24,7 @@ is what is implemented.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from scipy.optimize import brentq, minimize, minimize_scalar
@@ -174,15 +175,18 @@ def ground_best_at_speed(model: PlantModel, crr: float, speed_mps: float) -> Ope
 
 def ground_optimum(model: PlantModel, crr: float) -> OperatingPoint:
     """Eq. 39: maximise D_T over v and 0 < th <= 90 deg subject to f2 >= 0 (SLSQP)."""
-    def objective(x):
+    def objective(x: Sequence[float]) -> float:
         return -ground_range_km(model, crr, x[0], x[1])
 
-    constraint = {"type": "ineq", "fun": lambda x: ground_thrusts(model, crr, x[0], x[1])[2]}
+    def front_thrust_n(x: Sequence[float]) -> float:
+        return ground_thrusts(model, crr, x[0], x[1])[2]
+
+    constraint = {"type": "ineq", "fun": front_thrust_n}
     best = None
     for v0, th0 in ((4.0, math.radians(80.0)), (6.0, math.radians(60.0)), (3.0, math.radians(89.0))):
         res = minimize(objective, [v0, th0], method="SLSQP", bounds=[(0.1, 30.0), (_THETA_MIN, _HALF_PI)],
                        constraints=[constraint], options={"ftol": 1e-12, "maxiter": 500})
-        if res.success and constraint["fun"](res.x) >= -1e-9 and (best is None or res.fun < best.fun):
+        if res.success and front_thrust_n(res.x) >= -1e-9 and (best is None or res.fun < best.fun):
             best = res
     if best is None:
         raise RuntimeError(f"range optimisation failed for crr={crr}")

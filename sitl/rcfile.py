@@ -118,8 +118,8 @@ def parse_rc_csv(data: bytes, path: str | Path = "<rc>") -> RcScript:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        raise RcFileError(path, line, "not UTF-8 text") from None
+        bad_line = data.count(b"\n", 0, exc.start) + 1
+        raise RcFileError(path, bad_line, "not UTF-8 text") from None
 
     columns: list[int] | None = None  # channel index (0-based) of each column after time_s
     state = [0] * NUM_CHANNELS

@@ -148,15 +148,17 @@ class SitlProcess:
     def _await_ready(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
         buf = b""
+        stdout = self.proc.stdout
+        assert stdout is not None  # Popen(stdout=PIPE)
         with selectors.DefaultSelector() as sel:
-            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            sel.register(stdout, selectors.EVENT_READ)
             while b"\n" not in buf:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise SitlError(f"no READY line within {timeout_s:g} s\n{self.stderr_tail()}")
                 if not sel.select(left):
                     continue
-                chunk = os.read(self.proc.stdout.fileno(), 4096)
+                chunk = os.read(stdout.fileno(), 4096)
                 if not chunk:
                     code = self.proc.wait()
                     raise SitlError(f"hytaq-sitl exited with code {code} before READY\n{self.stderr_tail()}")
@@ -169,6 +171,7 @@ class SitlProcess:
         threading.Thread(target=self._drain_stdout, daemon=True, name="sitl-stdout").start()
 
     def _drain_stdout(self) -> None:
+        assert self.proc.stdout is not None
         for raw in self.proc.stdout:
             self.stdout_lines.append(raw.decode(errors="replace").rstrip("\n"))
 
