@@ -22,6 +22,8 @@ from .state import PlantState
 from .switching import liftoff, touchdown
 from .terrestrial import TerrestrialDynamics
 
+_MOTORS = (0, 1, 2, 3)  # motor indices, 1..4 on the airframe
+
 
 class Plant:
     """The simulated vehicle and its world (surface and wind).
@@ -166,34 +168,20 @@ class Plant:
         pmin, inv_range, c_lin, c_sq = self._pwm_min, self._inv_pwm_range, self._c_lin, self._c_sq
         thrust = st.thrust_n
         a1, a2, a3 = self._pa1, self._pa2, self._pa3
-        p1, p2, p3, p4 = pwm_us
         # Per motor: commanded thrust, exact first-order lag, and eq. 26 power
         # while the ESC drives the motor (a stopped motor draws nothing).
         power = 0.0
-        a = (p1 - pmin) * inv_range
-        cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
-        f1 = thrust[0] + (cmd - thrust[0]) * lag
-        if a > 0.0:
-            power += (a1 * f1 + a2) * f1 + a3
-        a = (p2 - pmin) * inv_range
-        cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
-        f2 = thrust[1] + (cmd - thrust[1]) * lag
-        if a > 0.0:
-            power += (a1 * f2 + a2) * f2 + a3
-        a = (p3 - pmin) * inv_range
-        cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
-        f3 = thrust[2] + (cmd - thrust[2]) * lag
-        if a > 0.0:
-            power += (a1 * f3 + a2) * f3 + a3
-        a = (p4 - pmin) * inv_range
-        cmd = 0.0 if a <= 0.0 else (c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a)
-        f4 = thrust[3] + (cmd - thrust[3]) * lag
-        if a > 0.0:
-            power += (a1 * f4 + a2) * f4 + a3
-        thrust[0] = f1
-        thrust[1] = f2
-        thrust[2] = f3
-        thrust[3] = f4
+        for i in _MOTORS:
+            f = thrust[i]
+            a = (pwm_us[i] - pmin) * inv_range
+            if a > 0.0:
+                cmd = c_lin + c_sq if a >= 1.0 else (c_lin + c_sq * a) * a
+                f += (cmd - f) * lag
+                power += (a1 * f + a2) * f + a3
+            else:
+                f -= f * lag  # towards 0 N
+            thrust[i] = f
+        f1, f2, f3, f4 = thrust
         total = f1 + f2 + f3 + f4
         arm = self._arm
         mx = arm * (f2 + f3 - f1 - f4)
