@@ -78,7 +78,30 @@ def test_out_of_range_values_clamp_or_wrap(field, value, expected):
 @given(st.dictionaries(st.sampled_from(FIELDS),
                        st.one_of(st.integers(-2**70, 2**70), st.floats(allow_nan=True))))
 def test_any_number_packs(values):
-    unpack_record(pack_record(**values))
+    # Never raises, and every field follows the packing rules: NaN is 0, the
+    # counters, flags and yaw wrap (an infinity wraps to 0), everything else
+    # saturates at its field's range; floats round to the nearest integer.
+    record = pack_record(**values)
+    assert len(record) == RECORD_SIZE
+    assert unpack_record(record) == {name: packed(name, code, values.get(name, 0)) for _, code, name in LAYOUT}
+
+
+WRAPS = {"seq": 2**16, "time_boot_ms": 2**32, "flags": 2**8, "yaw_cd": 36000, "encoder_count": 2**32}
+
+
+def packed(name: str, code: str, value: float) -> int:
+    """What a field holds for `value`, from the packing rules in pack_record's contract."""
+    if value != value:  # NaN
+        return 0
+    if name in WRAPS:
+        if math.isinf(value):
+            return 0
+        wrapped = round(value) % WRAPS[name]
+        return wrapped - 2**32 if code == "i" and wrapped >= 2**31 else wrapped
+    low, high = RANGES[code]
+    if math.isinf(value):
+        return high if value > 0 else low
+    return min(high, max(low, round(value)))
 
 
 def test_unknown_keyword_is_an_error():
