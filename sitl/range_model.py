@@ -14,11 +14,9 @@ propellers, eq. 26 applied PER PROPELLER: P_i = a1 f_i^2 + a2 f_i + a3.
   so P = (a1 / 2)(f1^2 + f2^2) + a2 (f1 + f2) + 4 a3.
 - Optimum (39): maximise D_T over v and 0 < th <= 90 deg subject to f2 >= 0.
 
-MODEL.md section 8 prints P_quad = (a1/2) u_f^2 + a2 u_f + 2 a3 and the
-ground denominator a1 (f1^2 + f2^2) + a2 (f1 + f2) + 2 a3; those formulas do
-not reproduce the numbers of its own "fitted model gives" column (hover
-119 W, flight 3.56 km, linoleum 8.91 km), eq. 26 per propeller does, so that
-is what is implemented.
+The paper prints whole-vehicle power forms that are not consistent with
+one another under any single reading; eq. 26 per propeller is, and it is
+what MODEL.md section 8 states and what is implemented.
 """
 
 from __future__ import annotations

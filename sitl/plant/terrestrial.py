@@ -21,8 +21,8 @@ M_z cos th + M_x sin th the component of the body moments (FRD) on the
 downward vertical (the paper's u_psi cos th - u_phi sin th in its axes): at
 90 deg only the left/right thrust difference turns the vehicle. The Coriolis term of the heading equation is
 d(I_psi)/dt psi' = 2 (I1B - I3B) sin cos th' psi', which is what conserves the
-energy of (18) together with the psi'^2 term of the pitch equation; MODEL.md
-section 3 prints its sign reversed (I3B - I1B).
+energy of (18) together with the psi'^2 term of the pitch equation (the
+paper prints its sign reversed, I3B - I1B; MODEL.md section 3 has it as derived).
 
 Rolling and turning resistance are friction: they oppose the motion, hold
 the vehicle at rest while the drive stays below them (stick test at the start
