@@ -29,26 +29,36 @@ def decode(data: bytes) -> list:
     return msgs
 
 
-def pump_read(ep, want: int, tries: int = 400) -> list:
+GUARD_S = 10.0  # wall-clock bound of a wait for the kernel: only a failing test waits that long
+
+
+def polls(guard_s: float = GUARD_S):
+    """Yield until `guard_s` wall-clock seconds have passed, with a tiny pause between."""
+    end = time.monotonic() + guard_s
+    yield
+    while time.monotonic() < end:
+        time.sleep(0.001)
+        yield
+
+
+def pump_read(ep, want: int) -> list:
     """Read the endpoint until `want` messages arrived (bounded, tiny waits for the kernel)."""
     msgs = []
-    for _ in range(tries):
+    for _ in polls():
         msgs += decode(ep.read())
         if len(msgs) >= want:
             return msgs
-        time.sleep(0.001)
     return msgs
 
 
-def client_wait(conn, mtype: str, ep=None, tries: int = 400):
+def client_wait(conn, mtype: str, ep=None, guard_s: float = GUARD_S):
     """Bounded wait for `mtype` at a pymavlink client (the endpoint accepts on read)."""
-    for _ in range(tries):
+    for _ in polls(guard_s):
         if ep is not None:
             ep.read()
         msg = conn.recv_match(type=mtype, blocking=False)
         if msg is not None:
             return msg
-        time.sleep(0.001)
     return None
 
 
@@ -73,11 +83,10 @@ def connect(ep, source_system: int = 255):
     before = ep.client_count
     conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=source_system,
                                       dialect="ardupilotmega", autoreconnect=False)
-    for _ in range(200):
+    for _ in polls():
         ep.read()
         if ep.client_count > before:
             return conn
-        time.sleep(0.001)
     raise AssertionError("client not accepted")
 
 
@@ -116,12 +125,11 @@ def test_tcp_two_clients_at_once_each_get_everything_and_are_heard(tcp):
 def test_tcp_reconnect_and_dead_client_dropped(tcp):
     a = connect(tcp)
     a.close()
-    for _ in range(200):
+    for _ in polls():
         tcp.read()
         tcp.write(heartbeat())
         if tcp.client_count == 0:
             break
-        time.sleep(0.001)
     assert tcp.client_count == 0
     assert tcp.write(heartbeat()) == 0  # nobody to take it
     again = connect(tcp)
@@ -140,11 +148,10 @@ def test_tcp_client_that_never_reads_does_not_block_the_others(tcp):
     stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     reader = socket.create_connection(("127.0.0.1", port))
     reader.setblocking(False)
-    for _ in range(200):
+    for _ in polls():
         tcp.read()
         if tcp.client_count == 2:
             break
-        time.sleep(0.001)
     assert tcp.client_count == 2
     chunk = heartbeat(2) * 200
     writes = 12 * CLIENT_BACKLOG_BYTES // len(chunk)
@@ -160,13 +167,12 @@ def test_tcp_client_that_never_reads_does_not_block_the_others(tcp):
                 except BlockingIOError:
                     break
                 got += data
-        for _ in range(500):
+        for _ in polls():
             try:
                 got += reader.recv(1 << 20)
             except BlockingIOError:
                 if len(got) >= writes * len(chunk):
                     break
-                time.sleep(0.001)
         assert len(got) == writes * len(chunk)
         assert len(decode(bytes(got[-len(chunk):]))) == 200
         stalled.setblocking(False)
@@ -199,11 +205,10 @@ def test_tcp_interleaved_partial_frames_of_two_clients_come_out_whole(tcp):
             two.sendall(f2[i:i + 3])
             time.sleep(0.002)
             out += tcp.read()
-        for _ in range(200):
+        for _ in polls():
             if len(decode(out)) >= 2:
                 break
             out += tcp.read()
-            time.sleep(0.001)
         assert sorted(m.param_id for m in decode(out)) == ["ONE", "TWO"]
     finally:
         one.close()
@@ -243,7 +248,7 @@ def test_udpin_cannot_send_before_a_peer_then_answers_the_last_peer():
         assert pump_read(ep, 1)[0].get_srcSystem() == 251
         ep.write(heartbeat(9))
         assert client_wait(second, "HEARTBEAT").custom_mode == 9
-        assert client_wait(first, "HEARTBEAT", tries=20) is None
+        assert client_wait(first, "HEARTBEAT", guard_s=0.02) is None  # none comes
     finally:
         ep.close()
         first.close()

@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.peer, pytest.mark.slow, pytest.mark.skipif(not MAVPROX
 
 @pytest.fixture
 def vehicle_url():
-    proc = subprocess.Popen([sys.executable, str(HARNESS), "60", "tcp:127.0.0.1:0"],
+    proc = subprocess.Popen([sys.executable, str(HARNESS), "300", "tcp:127.0.0.1:0"],  # stopped below
                             stdout=subprocess.PIPE, text=True, cwd=HARNESS.parent)
     try:
         ready = proc.stdout.readline().split()
