@@ -4,8 +4,9 @@ The real `hytaq-sitl` runs an RC command file (ROLLING from the mode switch
 at boot) with the station radio on a pty or a TCP port. Digi's `digi-xbee`
 library opens the pty in both API modes and with both radio firmwares
 (802.15.4 and ZigBee), `tools/xbee_monitor.py` reads the TCP form. Once the
-client has its first record, a ground station arms the vehicle with the
-rudder (2 s hold) and, in the long run, asks for 3 m/s 3 s after arming;
+client has a record (and 3 s after boot at the earliest), a ground station
+arms the vehicle with the rudder (2 s hold) and, in the long run, asks for
+3 m/s 3 s after arming;
 every record is then compared with the vehicle's DataFlash log at the
 record's `time_boot_ms`: mode, armed, pitch, encoder speed and count,
 battery. However long the client takes to start, it sees the vehicle at rest
