@@ -17,7 +17,9 @@ bad file (``file:line: reason`` on stderr); 130 interrupted (Ctrl-C).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -76,13 +78,20 @@ def overrides(channels: list[int]) -> dict[int, int]:
     return {i + 1: pwm for i, pwm in enumerate(channels[:NUM_CHANNELS]) if pwm}
 
 
-def replay(vehicle: Vehicle, script: RcScript, from_boot: bool, stall_timeout_s: float) -> None:
-    """Send the file's channels as the vehicle's clock passes each row; returns after the last row."""
+def replay(vehicle: Vehicle, script: RcScript, from_boot: bool, stall_timeout_s: float,
+           interrupted: threading.Event) -> None:
+    """Send the file's channels as the vehicle's clock passes each row; returns after the last row.
+
+    Ctrl-C (``interrupted``) is acted on between two ticks of the clock, where
+    no lock of the vehicle handle is held, as KeyboardInterrupt.
+    """
     progress = Progress(script.duration_s)
     start_elapsed = vehicle.elapsed_s()
     boot_offset_s = vehicle.sim_time_s() - start_elapsed  # elapsed -> time since boot
     sent: dict[int, int] = {}
     for elapsed in vehicle.clock_ticks(stall_timeout_s):
+        if interrupted.is_set():
+            raise KeyboardInterrupt
         t_s = elapsed + boot_offset_s if from_boot else elapsed - start_elapsed
         wanted = overrides(script.channels_at(t_s))
         if wanted != sent:
@@ -102,13 +111,17 @@ def main(argv: list[str] | None = None) -> int:
     except RcFileError as exc:
         print(f"rc_replay: error: {exc}", file=sys.stderr)
         return 2
+    interrupted = threading.Event()
     vehicle = None
     try:
         vehicle = Vehicle(args.connect, connect_timeout_s=args.timeout, clock_hz=CLOCK_HZ)
+        # From here Ctrl-C sets a flag: an exception raised at any instruction could
+        # leave a lock of the vehicle handle held, and the release would wait forever.
+        signal.signal(signal.SIGINT, lambda _sig, _frame: interrupted.set())
         vehicle.rc_resend_period_s = RESEND_PERIOD_S
         print(f"rc_replay: vehicle {vehicle.target_system} at t={vehicle.sim_time_s():.2f} s, "
               f"{len(script)} rows over {script.duration_s:g} s", file=sys.stderr)
-        replay(vehicle, script, args.from_boot, args.timeout)
+        replay(vehicle, script, args.from_boot, args.timeout, interrupted)
         if args.release:
             vehicle.release_rc()
         print("rc_replay: done", file=sys.stderr)
