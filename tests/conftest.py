@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 from hypothesis import settings
@@ -15,6 +16,13 @@ _EMULATOR_FIXTURES = {"hytaq_vehicle", "hytaq_sitl"}
 settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+# A non-interactive shell starts a background job with SIGINT ignored, and
+# an ignored signal stays ignored in every program started from it: the
+# tools these tests interrupt (Ctrl-C) would never see it. Handled here, it
+# is back to its default in each child, as when run from a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

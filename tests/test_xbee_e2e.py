@@ -17,6 +17,7 @@ own simulated time; the wall clock only guards against a stalled emulator.
 from __future__ import annotations
 
 import bisect
+import math
 import signal
 import subprocess
 import sys
@@ -240,6 +241,7 @@ def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: b
     interpolated to the record's time.
     """
     exact = 0
+    armed_s = log["armed"].t_s[0] if log["armed"].t_s else math.inf  # one arming per run
     for r in records:
         t_s = r["time_boot_ms"] * 1e-3
         where = f"record {r['seq']} at {t_s:.2f} s: {r}"
@@ -267,8 +269,11 @@ def check_against_log(records: list[dict], log: dict[str, Trace], rolling_run: b
             thrust_err = max(abs(r["f1_mn"] / 1000 - log["grnd_f1"].exact(t_s)),
                              abs(r["f2_mn"] / 1000 - log["grnd_f2"].exact(t_s)))
             assert thrust_err <= 0.0005 + 1e-6, where
+        # WENC is logged at 10 Hz and interpolated; in the first second after
+        # arming the cage rocks as the body pitches up, and the count turns
+        # between two samples by up to a few counts more.
         count_err = abs(r["encoder_count"] - log["wenc_cnt"].at(t_s))
-        assert count_err < 5, where
+        assert count_err < (10 if 0.0 <= t_s - armed_s < 1.0 else 5), where
         volt_err = abs(r["voltage_mv"] / 1000 - log["volt"].at(t_s))
         assert volt_err < 0.05, where
 

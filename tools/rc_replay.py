@@ -117,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         vehicle = Vehicle(args.connect, connect_timeout_s=args.timeout, clock_hz=CLOCK_HZ)
         # From here Ctrl-C sets a flag: an exception raised at any instruction could
         # leave a lock of the vehicle handle held, and the release would wait forever.
-        signal.signal(signal.SIGINT, lambda _sig, _frame: interrupted.set())
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # ignored, it stays so
+            signal.signal(signal.SIGINT, lambda _sig, _frame: interrupted.set())
         vehicle.rc_resend_period_s = RESEND_PERIOD_S
         print(f"rc_replay: vehicle {vehicle.target_system} at t={vehicle.sim_time_s():.2f} s, "
               f"{len(script)} rows over {script.duration_s:g} s", file=sys.stderr)
