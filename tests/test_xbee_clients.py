@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 from digi.xbee.devices import Raw802Device, RemoteRaw802Device, RemoteZigBeeDevice, XBeeDevice, ZigBeeDevice
+from digi.xbee.exception import InvalidOperatingModeException, TimeoutException
 from digi.xbee.models.address import XBee16BitAddress, XBee64BitAddress
 from digi.xbee.models.mode import OperatingMode
 from digi.xbee.models.protocol import XBeeProtocol
@@ -87,9 +88,26 @@ def wait_for(predicate, timeout_s=5.0):
     return False
 
 
+def open_with_retries(device, attempts: int = 3) -> None:
+    """Open a digi-xbee device, again if a busy host made it miss a reply.
+
+    digi-xbee times its AT queries on the wall clock (the radio answers them
+    within a simulated millisecond or two, as test_xbee_link.py checks), so
+    on a loaded host one open in a while gives up before the answer is read.
+    """
+    for attempt in range(attempts):
+        try:
+            device.open()
+            return
+        except (InvalidOperatingModeException, TimeoutException):
+            device.close()
+            if attempt == attempts - 1:
+                raise
+
+
 def open_device(radio):
     device = XBeeDevice(radio.port.name, 57600)
-    device.open()
+    open_with_retries(device)
     return device
 
 
@@ -102,7 +120,7 @@ def test_digi_xbee_opens_and_receives_records(api_mode, protocol):
         # (How soon each AT query is answered is tested in simulated time in
         # test_xbee_link.py; the wall clock here depends on the host's load.)
         device = (ZigBeeDevice if protocol else Raw802Device)(radio.port.name, 57600)
-        device.open()
+        open_with_retries(device)
         try:
             assert device.operating_mode == (OperatingMode.ESCAPED_API_MODE if api_mode == 2
                                              else OperatingMode.API_MODE)
@@ -140,7 +158,7 @@ def test_digi_xbee_opens_and_receives_records(api_mode, protocol):
 def test_saturated_9600_baud_stream():
     with PacedRadio(api_mode=2, baud=9600, record_hz=50.0) as radio:
         device = XBeeDevice(radio.port.name, 9600)
-        device.open()
+        open_with_retries(device)
         try:
             messages = []
             device.add_data_received_callback(messages.append)

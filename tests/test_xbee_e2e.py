@@ -30,6 +30,7 @@ from digi.xbee.devices import Raw802Device, XBeeDevice, ZigBeeDevice
 from digi.xbee.models.mode import OperatingMode
 from digi.xbee.models.protocol import XBeeProtocol
 from pymavlink import DFReader
+from test_xbee_clients import open_with_retries
 
 from hytaq_fw.xbee_record import FIELDS, FLAG_ARMED, FLAG_FAILSAFE, FLAG_ON_GROUND, unpack_record
 from sitl.vehicle_handle import SitlProcess, Vehicle
@@ -195,8 +196,9 @@ def receive_with_digi(run: Run, device_class: type, rolling_run: bool, api_mode:
     device = device_class(run.port, 57600)
     # No bound on how long this takes: under CPU load digi-xbee itself can miss
     # the wake-up for a reply that came quickly and sit out its 4 s timeout
-    # (it then finds the reply); the reply timing is tested in test_xbee_clients.
-    device.open()
+    # (it then finds the reply, or gives up and opens again); the reply timing
+    # is tested in simulated time in test_xbee_link.
+    open_with_retries(device)
     try:
         assert device.operating_mode == (OperatingMode.ESCAPED_API_MODE if api_mode == 2
                                          else OperatingMode.API_MODE)
