@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
+from closed_loop import ARM, fly, mean
 from pymavlink.DFReader import DFReader_binary
 
-from closed_loop import ARM, fly, mean
 from sitl.plant import PlantModel
 
 MODEL = PlantModel.load()
@@ -84,6 +83,7 @@ def test_yaw_stick_turns_at_the_commanded_rate(tmp_path):
     assert yaw_change is not None
 
 
+@pytest.mark.slow
 def test_mission_flies_rolls_and_lands(tmp_path):
     rows = (
         "0,1500,1500,1000,1500,1000\n" + ARM +

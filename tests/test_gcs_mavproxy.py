@@ -15,12 +15,12 @@ from mavproxy_helper import MAVPROXY, MavProxy
 
 HARNESS = Path(__file__).with_name("gcs_harness.py")
 
-pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")
+pytestmark = [pytest.mark.peer, pytest.mark.slow, pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
 
 
 @pytest.fixture
 def vehicle_url():
-    proc = subprocess.Popen([sys.executable, str(HARNESS), "60", "tcp:127.0.0.1:0"],
+    proc = subprocess.Popen([sys.executable, str(HARNESS), "300", "tcp:127.0.0.1:0"],  # stopped below
                             stdout=subprocess.PIPE, text=True, cwd=HARNESS.parent)
     try:
         ready = proc.stdout.readline().split()
