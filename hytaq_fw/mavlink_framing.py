@@ -19,7 +19,7 @@ from __future__ import annotations
 import re
 from binascii import crc_hqx
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # type: ignore[import-untyped]
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 STX_V1 = mavlink.PROTOCOL_MARKER_V1
 STX_V2 = mavlink.PROTOCOL_MARKER_V2

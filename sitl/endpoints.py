@@ -38,7 +38,7 @@ everything happens inside `read()` and `write()`.
 from __future__ import annotations
 
 import socket
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from hytaq_fw.mavlink_framing import (
     STX_V1,
@@ -65,6 +65,7 @@ DEFAULT_HOST = "127.0.0.1"
 _LISTEN_BACKLOG = 8
 
 
+@runtime_checkable
 class Endpoint(Protocol):
     """A non-blocking MAVLink byte port."""
 

@@ -19,9 +19,9 @@ from typing import NoReturn
 
 from hytaq_fw.params import ParamError, ParamFileError, ParamTable, parse_param_file
 from hytaq_fw.vehicle import all_param_checks, all_param_defs
-from sitl.endpoints import open_endpoint, parse_host_port
+from sitl.endpoints import Endpoint, open_endpoint, parse_host_port
 from sitl.plant import PlantModel
-from sitl.radio import XbeeLink, open_station_port
+from sitl.radio import StationPort, XbeeLink, open_station_port
 from sitl.rcfile import RcFileError, load_rc_file
 from sitl.resources import PARAMS, data_path
 from sitl.sim_params import SIM_PARAMS, SPEEDUP_MAX, SPEEDUP_MIN, SPEEDUP_PARAM
@@ -235,7 +235,9 @@ def _say(text: str) -> None:
 def _shut_down(sim: Simulation) -> None:
     """Flush the log, save the parameters and close the links; the exit stays clean whatever the disk does."""
     sim.close()
-    ports = [*sim.hal.gcs_ports, *([] if sim.radio is None else [sim.radio.port])]
+    ports: list[Endpoint | StationPort] = [port for port in sim.hal.gcs_ports if isinstance(port, Endpoint)]
+    if sim.radio is not None:
+        ports.append(sim.radio.port)
     for port in ports:
         try:
             port.close()

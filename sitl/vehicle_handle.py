@@ -42,7 +42,6 @@ M = mavlink
 
 #: Mode numbers of this vehicle (HEARTBEAT custom_mode, SPEC section 6), from the firmware's table.
 MODES = {name: number for number, name in MODE_NAMES.items()}
-MODE_NAMES = {number: name for name, number in MODES.items()}
 #: Other ArduCopter mode names, so a test can ask for one and see it refused.
 COPTER_MODES = {name: number for number, name in mavutil.mode_mapping_acm.items()} | MODES
 

@@ -98,6 +98,7 @@ def full_stack(csv: bytes, seconds: float) -> float:
         drainer = subprocess.Popen([sys.executable, "-c", _DRAINER, tcp.url.split(":")[2], station.name.split(":")[2]],
                                    stdout=subprocess.PIPE, text=True)
         try:
+            assert drainer.stdout is not None
             out = open_endpoint(f"udpout:127.0.0.1:{int(drainer.stdout.readline())}")
             options = SimOptions(state_dir=Path(tmp), defaults_files=[DEFAULT_PARAMS],
                                  rc_script=parse_rc_csv(csv, "bench"), log=True, speedup=0.0)

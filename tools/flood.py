@@ -41,7 +41,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # type: ignore[import-untyped]
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -103,9 +103,10 @@ class Link:
                 stamp = getattr(msg, "time_boot_ms", None)
                 if isinstance(stamp, int):
                     self.sim_ms = max(self.sim_ms, stamp)
-                if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.type != M.MAV_TYPE_GCS:
+                if (isinstance(msg, M.MAVLink_heartbeat_message) and msg.get_srcComponent() == 1
+                        and msg.type != M.MAV_TYPE_GCS):
                     self.heartbeats.append((now, self.sim_ms))
-                elif kind == "PARAM_VALUE" and msg.param_id == self.param:
+                elif isinstance(msg, M.MAVLink_param_value_message) and msg.param_id == self.param:
                     self.param_values.append(now)
 
     def ask_param(self) -> float:

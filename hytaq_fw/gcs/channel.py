@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import all as mavlink_all  # type: ignore[import-untyped]
+from pymavlink.dialects.v20 import all as mavlink_all
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.hal import SerialPort, port_tx_space

@@ -21,10 +21,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
-from pymavlink import DFReader, mavutil  # noqa: E402
+from pymavlink import DFReader  # noqa: E402
 
-# Mode names (ArduCopter numbers plus this vehicle's ROLLING).
-MODE_NAMES = {**mavutil.mode_mapping_bynumber(mavutil.mavlink.MAV_TYPE_QUADROTOR), 40: "ROLLING"}
+from hytaq_fw.modes import MODE_NAMES  # noqa: E402
 
 # (message, fields) read from the log; every field becomes a time series.
 _WANTED = {
