@@ -157,6 +157,19 @@ class Copter(GroundStationFacade):
         """The DataFlash logger, or None without a log (the board may add its own messages)."""
         return None if self._log is None else self._log.logger
 
+    @property
+    def log_dir(self) -> Path | None:
+        """The board's DataFlash log directory (the log download's)."""
+        return None if self.hal.log_dir is None else Path(self.hal.log_dir)
+
+    def flush_log(self) -> Path | None:
+        """Flush the log being written; its file, None when none is being written."""
+        logger = self.logger
+        if logger is None or not logger.active:
+            return None
+        logger.flush()
+        return logger.path if logger.active else None
+
     # ------------------------------------------------------------------ tasks
     def _task_table(self) -> list[Task]:
         """Every periodic task, once: function, name, rate (Hz, 0 = every loop), budget (us), priority."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -72,6 +73,8 @@ class FakeVehicle:
     telemetry: SimpleNamespace = field(default_factory=make_telemetry)
     calls: list[tuple] = field(default_factory=list)
     gcs: Any = None
+    log_dir: Path | None = None
+    writing_log: Path | None = None  # the log "being written" (flush_log's answer)
 
     def __post_init__(self) -> None:
         self.params = ParamTable(gcs_param_defs(self.num_channels) + VEHICLE_DEFS)
@@ -109,6 +112,10 @@ class FakeVehicle:
 
     def request_reboot(self) -> None:
         self.calls.append(("reboot",))
+
+    def flush_log(self) -> Path | None:
+        self.calls.append(("flush_log",))
+        return self.writing_log
 
     def rc_override(self, channels: list[int | None], now_us: int) -> None:
         self.calls.append(("rc_override", list(channels), now_us))

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from hytaq_fw.enums import ModeReason
 from hytaq_fw.gcs import commands, params_protocol, standard_modes, streams
 from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
+from hytaq_fw.gcs.log_transfer import LogTransfer
 from hytaq_fw.gcs.params_protocol import ParamListSender
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
 from hytaq_fw.gcs.vehicle_interface import GcsVehicle
@@ -105,6 +106,7 @@ class GCS:
         self._modes_seq = standard_modes.modes_seq(vehicle.modes)
         self._statustext_id = 0
         self.params.add_listener(self._on_param_change)
+        self.logs = LogTransfer(vehicle, self._for_us, self.send_text)
         self._handlers: dict[int, _Handler] = {
             M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._handle_param_request_list,
             M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._handle_param_request_read,
@@ -121,6 +123,10 @@ class GCS:
             M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._handle_mission_request_list,
             M.MAVLINK_MSG_ID_MISSION_COUNT: self._handle_mission_upload,
             M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._handle_mission_clear_all,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_LIST: self.logs.handle_request_list,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self.logs.handle_request_data,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_END: self.logs.handle_request_end,
+            M.MAVLINK_MSG_ID_LOG_ERASE: self.logs.handle_erase,
         }
 
     @property
@@ -170,6 +176,8 @@ class GCS:
             room -= plist.service(ch, self.params, now_us, room)
             for msg_id in schedule.due(now_us, values, room):
                 self.send_message(ch, msg_id, 0)
+            # A log transfer takes what the streams left.
+            self.logs.service(ch, ch.tx_room() - TX_RESERVE_BYTES)
             if monitor_due:
                 standard_modes.send_available_modes_monitor(ch, v)
             ch.flush()

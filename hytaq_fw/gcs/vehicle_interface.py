@@ -11,6 +11,7 @@ them.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 from hytaq_fw.enums import ModeReason
@@ -288,6 +289,13 @@ class GcsVehicle(Protocol):
 
     def request_reboot(self) -> None:
         """Ask the board to restart the firmware."""
+
+    @property
+    def log_dir(self) -> Path | None:
+        """The board's DataFlash log directory, None without logs."""
+
+    def flush_log(self) -> Path | None:
+        """Flush the log being written to its file; that file, None if none is written."""
 
 
 if TYPE_CHECKING:
