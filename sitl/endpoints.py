@@ -61,6 +61,9 @@ READ_BUDGET_BYTES = 4096
 MAX_TCP_CLIENTS = 8
 #: UDP sources whose incomplete trailing frame is kept for reassembly.
 MAX_UDP_SOURCES = 16
+#: The most one UDP datagram carries: within a network packet, as MAVLink
+#: senders keep them (MAVSDK reads datagrams into 2 kB and drops the rest).
+DATAGRAM_BYTES = 1400
 DEFAULT_HOST = "127.0.0.1"
 _LISTEN_BACKLOG = 8
 
@@ -328,13 +331,35 @@ class _UdpEndpoint:
         if self._peer is None or not data:
             return 0
         try:
-            self._sock.sendto(data, self._peer)
+            for start, end in datagrams(data):
+                self._sock.sendto(data[start:end], self._peer)
         except OSError:
             return 0
         return len(data)
 
     def close(self) -> None:
         self._sock.close()
+
+
+def datagrams(data: bytes, limit: int = DATAGRAM_BYTES) -> list[tuple[int, int]]:
+    """(start, end) of the datagrams `data` (whole MAVLink frames) goes in.
+
+    Cut at frame boundaries into pieces of at most `limit` bytes; a single
+    frame longer than that, or bytes that are not a frame, go as they are.
+    """
+    out = []
+    start = i = 0
+    n = len(data)
+    while i < n and data[i] in (STX_V1, STX_V2):
+        length = frame_length(data, i)
+        if length <= 0:
+            break
+        if i + length - start > limit and i > start:
+            out.append((start, i))
+            start = i
+        i += length
+    out.append((start, n))
+    return out
 
 
 class UdpOutEndpoint(_UdpEndpoint):

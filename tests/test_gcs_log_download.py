@@ -300,3 +300,37 @@ def test_download_does_not_starve_telemetry(port_kind, tmp_path):
     for name in ("HEARTBEAT", "ATTITUDE"):
         assert busy[name] == pytest.approx(quiet[name], rel=0.10), (name, quiet, busy)
     print(f"{port_kind}: {log_bytes / 20.0:.0f} log bytes per simulated second")
+
+
+def test_udp_output_keeps_datagrams_within_a_network_packet(tmp_path):
+    """A download's update (32 LOG_DATA, 3.5 kB) goes out in datagrams of at most
+    1400 bytes cut at frame boundaries (MAVSDK reads 2 kB of each)."""
+    import socket
+
+    from sitl.endpoints import DATAGRAM_BYTES, open_endpoint
+
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(2.0)
+    endpoint = open_endpoint(f"udpout:127.0.0.1:{receiver.getsockname()[1]}")
+    try:
+        log_dir = tmp_path / "logs"
+        log_dir.mkdir()
+        write_log(log_dir, 1, 32 * LOG_DATA_LEN)
+        vehicle = FakeVehicle(log_dir=log_dir)
+        gcs = GCS(vehicle, [endpoint])
+        gcs.logs.handle_request_data(gcs.channels[0], data_request(1), 0)
+        vehicle.now_us = 20_000
+        gcs.update()
+        parser = mavlink.MAVLink(None)
+        pieces = []
+        while len(pieces) < 32:
+            datagram = receiver.recv(65536)
+            assert len(datagram) <= DATAGRAM_BYTES
+            msgs = parser.parse_buffer(datagram) or []
+            assert parser.buf_len() == 0  # every datagram ends on a frame boundary
+            pieces += [m for m in msgs if m.get_type() == "LOG_DATA"]
+        assert joined(pieces) == (log_dir / "00000001.BIN").read_bytes()
+    finally:
+        endpoint.close()
+        receiver.close()
