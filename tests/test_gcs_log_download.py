@@ -281,10 +281,9 @@ def rates_during(port_kind: str, tmp_path: Path, download: bool) -> tuple[Counte
     if port_kind == "serial":
         received = link.received
     else:
-        import time
-
-        time.sleep(0.1)
-        received += drain(conn)
+        # The rest of what the last updates sent, until the link goes quiet.
+        while (msg := conn.recv_match(blocking=True, timeout=0.5)) is not None:
+            received.append(msg)
         b.close()
     window = [m for m in received if m.get_type() != "LOG_DATA"]
     counts = Counter(m.get_type() for m in window)
