@@ -15,7 +15,8 @@ from gcs_harness import Bench, FakeVehicle, drain
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hytaq_fw.gcs import GCS
-from hytaq_fw.gcs.log_transfer import LOG_DATA_LEN, SENDS_ARMED, SENDS_AT_REST
+from hytaq_fw.gcs.gcs import TX_RESERVE_BYTES
+from hytaq_fw.gcs.log_transfer import LOG_DATA_LEN, LOG_ENTRY_FRAME_BYTES, SENDS_ARMED, SENDS_AT_REST
 
 M = mavlink
 MTIME_S = 1_700_000_000
@@ -137,11 +138,11 @@ class Wire:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self.link.inbox += msg.pack(self._encoder)
 
-    def step(self) -> list:
-        """One GCS update (20 ms); the LOG_DATA it sent."""
+    def step(self, mtype: str = "LOG_DATA") -> list:
+        """One GCS update (20 ms); the messages of `mtype` it sent."""
         self.vehicle.now_us += 20_000
         self.gcs.update()
-        out = [m for m in self.link.received if m.get_type() == "LOG_DATA"]
+        out = [m for m in self.link.received if m.get_type() == mtype]
         self.link.received.clear()
         return out
 
@@ -167,6 +168,21 @@ def test_room_on_the_port_bounds_the_pieces(logs):
     wire.send(data_request(3))
     sent = [len(wire.step()) for _ in range(200)]
     assert 0 < max(sent) < SENDS_AT_REST and sum(sent) == 56
+
+
+def test_entries_wait_for_room_on_the_port(tmp_path):
+    log_dir = tmp_path / "logs"
+    log_dir.mkdir()
+    for number in range(1, 41):
+        write_log(log_dir, number, 10)
+    wire = Wire(FakeVehicle(log_dir=log_dir), buffer_bytes=TX_RESERVE_BYTES - 20)
+    wire.send(M.MAVLink_log_request_list_message(1, 1, 0, 0xFFFF))
+    # No room beyond the replies' reserve: nothing goes.
+    assert [wire.step("LOG_ENTRY") for _ in range(50)] == [[]] * 50
+    wire.link.buffer_bytes = 300
+    per_update = [wire.step("LOG_ENTRY") for _ in range(400)]
+    assert [m.id for sent in per_update for m in sent] == list(range(1, 41))
+    assert max(map(len, per_update)) <= (300 - TX_RESERVE_BYTES) // LOG_ENTRY_FRAME_BYTES < 40
 
 
 def test_request_end_stops_the_transfer(logs):

@@ -187,13 +187,13 @@ class LogTransfer:
             return 0
         sends = SENDS_ARMED if self._vehicle.armed else SENDS_AT_REST
         if self._entries:
-            count = min(sends, room_bytes // LOG_ENTRY_FRAME_BYTES, len(self._entries))
+            count = max(0, min(sends, room_bytes // LOG_ENTRY_FRAME_BYTES, len(self._entries)))
             for entry in self._entries[:count]:
                 ch.send(ch.mav.log_entry_encode(*entry))
             del self._entries[:count]
             if not self._entries:
                 self._channel = None
-            return max(count, 0) * LOG_ENTRY_FRAME_BYTES
+            return count * LOG_ENTRY_FRAME_BYTES
         return self._send_data(ch, min(sends, room_bytes // LOG_DATA_FRAME_BYTES))
 
     def _send_data(self, ch: Channel, count: int) -> int:
