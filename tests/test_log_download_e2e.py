@@ -15,7 +15,7 @@ import pytest
 from mavproxy_helper import MAVPROXY, MavProxy
 from sitl_process import Link, Sitl
 
-pytestmark = [pytest.mark.e2e, pytest.mark.peer, pytest.mark.slow,
+pytestmark = [pytest.mark.e2e, pytest.mark.peer,
               pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
 SPEEDUP = 5.0
 
