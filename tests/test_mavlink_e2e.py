@@ -194,7 +194,10 @@ def test_timesync_answers_with_vehicle_time(link):
     before_ns = link.sim_s * 1e9
     link.mav.timesync_send(0, 123456789)
     ts = link.wait("TIMESYNC", lambda m: m.ts1 == 123456789)
-    assert before_ns <= ts.tc1 <= link.sim_s * 1e9 + 0.1e9
+    # A SYSTEM_TIME asked for once the answer is in was sent later: its time bounds tc1 (to its 1 ms).
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYSTEM_TIME)
+    later = link.wait("SYSTEM_TIME")
+    assert before_ns <= ts.tc1 <= later.time_boot_ms * 1e6 + 1e6
     link.mav.timesync_send(5, 42)  # an answer (tc1 != 0) is not answered
     assert not [m for m in link.sync() if m.get_type() == "TIMESYNC"]
 
