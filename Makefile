@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The browser tests drive Debian's chromium (/usr/bin/chromium) through Playwright.
+BROWSER_STAMP := $(VENV)/.browser
 
 .PHONY: run lint test test-fast bench range clean
 
@@ -21,8 +23,15 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# Debian's chromium for the browser tests, installed once when missing (CI runs as root).
+$(BROWSER_STAMP): $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+		echo "chromium not installed: the browser tests will be skipped" >&2
+	@command -v chromium >/dev/null 2>&1 && touch $(BROWSER_STAMP) || true
+
 # Everything: lint first, then the whole suite.
-test: lint
+test: lint $(BROWSER_STAMP)
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 # The inner loop: no emulator process, no third-party client, nothing slow.

@@ -15,7 +15,7 @@ import signal
 import sys
 import tempfile
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from hytaq_fw.params import ParamError, ParamFileError, ParamTable, parse_param_file
 from hytaq_fw.vehicle import all_param_checks, all_param_defs
@@ -26,6 +26,9 @@ from sitl.rcfile import RcFileError, load_rc_file
 from sitl.resources import PARAMS, data_path
 from sitl.sim_params import SIM_PARAMS, SPEEDUP_MAX, SPEEDUP_MIN, SPEEDUP_PARAM
 from sitl.simulation import SimOptions, Simulation
+
+if TYPE_CHECKING:
+    from sitl.web import WebServer
 
 DEFAULT_PARAMS = data_path(PARAMS, "hytaq.parm")
 SURFACES = ("linoleum", "carpet", "turf")
@@ -63,6 +66,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--home", default="41.8349,-87.6270,180,0", metavar="LAT,LON,ALT,HDG", help="home location")
     p.add_argument("--no-log", action="store_true", help="no DataFlash log")
+    p.add_argument("--web", default=None, metavar="HOST:PORT", help="serve the live view of the run (HOST defaults to 127.0.0.1)")
     return p
 
 
@@ -175,6 +179,7 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
     state_dir = Path(args.state_dir)
     _check_state_dir(state_dir)
 
+    web = _start_web(args.web) if args.web is not None else None
     endpoints = []
     try:
         for url in [tcp_url, *out_urls]:
@@ -196,7 +201,23 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
         "out": [ep.url for ep in endpoints[1:]],
         "xbee": [station.name],
     }
+    if web is not None:
+        sim.web = web
+        ready["web"] = [web.address]
     return sim, ready, args.duration
+
+
+def _start_web(text: str) -> WebServer:
+    """The live view's server (sitl/web.py; plotly from the `web` extra), listening."""
+    try:
+        host, port = parse_host_port(text, f"--web {text!r}")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        from sitl.web import LiveFeed, WebServer
+        return WebServer(host, port, LiveFeed())
+    except (OSError, ImportError) as exc:
+        raise UsageError(f"--web {text!r}: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,6 +256,8 @@ def _say(text: str) -> None:
 def _shut_down(sim: Simulation) -> None:
     """Flush the log, save the parameters and close the links; the exit stays clean whatever the disk does."""
     sim.close()
+    if sim.web is not None:
+        sim.web.close()
     ports: list[Endpoint | StationPort] = [port for port in sim.hal.gcs_ports if isinstance(port, Endpoint)]
     if sim.radio is not None:
         ports.append(sim.radio.port)

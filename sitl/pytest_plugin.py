@@ -10,7 +10,8 @@ Fixtures:
 
 At teardown each emulator gets SIGTERM and must exit with code 0 (its log
 flushed, at ``vehicle.log_path``). When a test fails, the emulator's stderr
-is added to the report. ``--hytaq-speedup X`` changes the default speedup
+is added to the report, and the pictures of its run (``hytaq-report``, with the
+`web` extra) are written next to its log, ``logs/NNNNNNNN.html``. ``--hytaq-speedup X`` changes the default speedup
 (10) of every emulator, e.g. ``--hytaq-speedup 1`` to watch one in a ground
 station.
 """
@@ -28,6 +29,7 @@ from sitl.vehicle_handle import SitlProcess, Vehicle
 
 DEFAULT_SPEEDUP = 10.0
 _RUNNING = pytest.StashKey[list["SitlVehicle"]]()
+_FAILED = pytest.StashKey[bool]()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -129,8 +131,22 @@ def hytaq_sitl(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
                 continue
         if code != 0:
             problems.append(f"hytaq-sitl exited with code {code}\n{vehicle.process.stderr_tail()}")
+    if request.node.stash.get(_FAILED, False):
+        for vehicle in running:
+            _write_pictures(vehicle.log_path)
     if problems:
         pytest.fail("\n\n".join(problems), pytrace=False)
+
+
+def _write_pictures(log_path: Path | None) -> None:
+    """The report of a failed test's run next to its log; never an error of its own."""
+    if log_path is None or not log_path.is_file():
+        return
+    try:
+        from sitl.tools.report import write_report
+        write_report(log_path, log_path.with_suffix(".html"))
+    except Exception:  # plotly missing, a log cut short: the test's own failure is what matters
+        pass
 
 
 @pytest.fixture
@@ -143,6 +159,8 @@ def hytaq_vehicle(hytaq_sitl) -> SitlVehicle:
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     """Add every emulator's stderr to the report of a failed test."""
     report = yield
+    if report.failed and call.when == "call":
+        item.stash[_FAILED] = True
     if report.failed and call.when != "teardown":  # teardown failures carry the stderr already
         running: list[SitlVehicle] = item.stash.get(_RUNNING, [])
         for n, vehicle in enumerate(running, start=1):

@@ -15,6 +15,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hytaq_fw.enums import Severity
 from hytaq_fw.hal import SerialPort
@@ -27,6 +28,9 @@ from sitl.rcfile import RcScript
 from sitl.sensors import Sensors
 from sitl.serial_endpoint import PtyEndpoint, place_radio
 from sitl.sim_params import RADIO_PARAMS, SIM_PARAMS, WALL_CLOCK_PARAMS
+
+if TYPE_CHECKING:
+    from sitl.web import WebServer
 
 #: The receiver with no script: sticks centred, throttle down, mode switch low.
 NEUTRAL_RC_US = [1500, 1500, 1000, 1500, 1000, 1500, 1500, 1500] + [0] * 8
@@ -67,6 +71,7 @@ class Simulation:
         self._refused_reported = 0
         self._next_refused_check_us = 0
         self._next_sim_log_us = 0
+        self.web: WebServer | None = None  # the live view (--web), fed once a loop
         self.plant = Plant(self.model)
         self.plant.reset_on_ground(math.radians(options.home[3]))
         self._boot()
@@ -183,6 +188,8 @@ class Simulation:
         if now_us >= self._next_refused_check_us:
             self._next_refused_check_us = now_us + 1_000_000
             self._report_refused_clients()
+        if self.web is not None:
+            self.web.feed.publish(self)
         if fw.reboot_requested:
             self.reboot()
 
