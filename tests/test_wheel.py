@@ -26,7 +26,7 @@ import pytest
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = ("hytaq-sitl", "hytaq-replay", "hytaq-xbee-monitor", "hytaq-range", "hytaq-logplot")
+SCRIPTS = ("hytaq-sitl", "hytaq-replay", "hytaq-xbee-monitor", "hytaq-range", "hytaq-logplot", "hytaq-report")
 PACKAGE_DATA = ("sitl/params/hytaq.parm", "sitl/params/hytaq_model.json", "sitl/params/custom_mode_map.json",
                 "sitl/examples/demo_mission.csv")
 COPY_IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info", "__pycache__",

@@ -22,15 +22,18 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeGuard
+from typing import TYPE_CHECKING, Any, TypeGuard
 
-import plotly.graph_objects as go
-import plotly.io as pio
-from plotly.subplots import make_subplots
 from pymavlink import DFReader
 
 from hytaq_fw.modes import MODE_NAMES
 from hytaq_fw.transition import HybridState
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
+
+# plotly (the `web` extra) is imported by the functions that draw, so that the
+# rest (and --help) works without it.
 
 #: Surfaces a world file may name (SPEC section 3's --surface), and the range of a C_rr number.
 SURFACE_NAMES = ("linoleum", "carpet", "turf")
@@ -282,6 +285,7 @@ def _layout(fig: go.Figure, title: str, height: int = 300) -> None:
 def path_figure(world: World | None = None) -> go.Figure:
     """The path from above, east to the right and north up, equal scales: the world's surfaces
     and boxes (when given), then one trace per kind of leg, hops, start and end."""
+    import plotly.graph_objects as go
     fig = go.Figure()
     for points, surface in (world.surfaces if world else []):
         fig.add_trace(go.Scatter(x=[e for _, e in points] + [points[0][1]], y=[n for n, _ in points] + [points[0][0]],
@@ -302,6 +306,8 @@ def path_figure(world: World | None = None) -> go.Figure:
 
 def panel_figure(panel: Panel, keys: Iterable[str] | None = None) -> go.Figure:
     """A time-series panel with one empty trace per line (only those in ``keys``, when given)."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
     wanted = set(keys) if keys is not None else None
     lines = [line for line in panel.lines if wanted is None or line.key in wanted]
     fig = make_subplots(specs=[[{"secondary_y": bool(panel.right_unit)}]])
@@ -318,6 +324,8 @@ def panel_figure(panel: Panel, keys: Iterable[str] | None = None) -> go.Figure:
 
 def timeline_figure() -> go.Figure:
     """The mode (MODE) and the transition's state (HYB) over time, as steps."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
     fig.add_trace(go.Scatter(x=[], y=[], mode="lines", line_shape="hv", name="mode (MODE)"), row=1, col=1)
     fig.add_trace(go.Scatter(x=[], y=[], mode="lines", line_shape="hv", name="transition (HYB)"), row=2, col=1)
@@ -354,6 +362,7 @@ def _with_gaps(times: list[float], values: list[float]) -> tuple[list, list]:
 
 def report_figures(run: Run, world: World | None = None) -> list[tuple[str, go.Figure]]:
     """Every figure of the report, filled from the log, as (page id, figure)."""
+    import plotly.graph_objects as go
     s = run.series
     figures = []
     path = path_figure(world)
@@ -419,6 +428,7 @@ def summary(run: Run) -> dict[str, str]:
 
 def page(title: str, figures: Sequence[tuple[str, go.Figure]], head: str = "", extra_script: str = "") -> str:
     """One HTML page: plotly.js inlined once, then every figure in its own div."""
+    import plotly.io as pio
     parts = [f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>",
              "<style>body{font-family:sans-serif;margin:1em 2em} .fig{max-width:1100px} "
              "#status{font-family:monospace;white-space:pre}</style></head><body>",
@@ -452,6 +462,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.log.is_file():
         print(f"hytaq-report: error: {args.log}: no such log file", file=sys.stderr)
+        return 2
+    try:
+        import plotly  # noqa: F401  (the web extra)
+    except ImportError:
+        print("hytaq-report: error: needs plotly: pip install 'hytaq-sitl[web]'", file=sys.stderr)
         return 2
     try:
         write_report(args.log, args.out, args.world)
