@@ -136,8 +136,18 @@ def live_figures() -> list[tuple[str, Any]]:
     return figures
 
 
+def _finite(value: Any) -> Any:
+    """A value JSON can carry: NaN and infinities (a diverged estimate) become null, a gap."""
+    return value if not isinstance(value, float) or math.isfinite(value) else None
+
+
+def _round_cm(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
+
+
 def event(samples: list[tuple[Any, ...]], path: PathSplitter) -> dict[str, Any]:
     """One server-sent event: the status line and, per figure, the points to append to its traces."""
+    samples = [tuple(_finite(v) for v in shot) for shot in samples]
     last = samples[-1]
     ts = [shot[0] for shot in samples]
     traces: dict[str, Any] = {}
@@ -150,8 +160,9 @@ def event(samples: list[tuple[Any, ...]], path: PathSplitter) -> dict[str, Any]:
     traces["timeline"] = {"idx": [0, 1], "x": [ts, ts],
                           "y": [[report.mode_name(shot[_INDEX["mode"]]) for shot in samples],
                                 [report.state_name(shot[_INDEX["state"]]) for shot in samples]]}
-    status = {"sim_s": round(last[_INDEX["sim_s"]], 2), "north_m": round(last[_INDEX["PN"]], 2),
-              "east_m": round(last[_INDEX["PE"]], 2), "alt_m": round(-last[_INDEX["PD"]], 2),
+    pd = last[_INDEX["PD"]]
+    status = {"sim_s": round(last[_INDEX["sim_s"]], 2), "north_m": _round_cm(last[_INDEX["PN"]]),
+              "east_m": _round_cm(last[_INDEX["PE"]]), "alt_m": _round_cm(None if pd is None else -pd),
               "mode": report.mode_name(last[_INDEX["mode"]]), "state": report.state_name(last[_INDEX["state"]])}
     return {"status": status, "traces": traces}
 
@@ -159,12 +170,13 @@ def event(samples: list[tuple[Any, ...]], path: PathSplitter) -> dict[str, Any]:
 _SCRIPT = """
 const statusLine = document.getElementById('status');
 const pending = {};
+const fmt = (v) => (v === null ? '-' : v.toFixed(2));
 const source = new EventSource('/events');
 source.onmessage = (msg) => {
   const ev = JSON.parse(msg.data);
   const s = ev.status;
-  statusLine.textContent = `t ${s.sim_s.toFixed(2)} s   north ${s.north_m.toFixed(2)} m   east ${s.east_m.toFixed(2)} m` +
-    `   altitude ${s.alt_m.toFixed(2)} m   mode ${s.mode}   transition ${s.state}`;
+  statusLine.textContent = `t ${fmt(s.sim_s)} s   north ${fmt(s.north_m)} m   east ${fmt(s.east_m)} m` +
+    `   altitude ${fmt(s.alt_m)} m   mode ${s.mode}   transition ${s.state}`;
   statusLine.dataset.simS = s.sim_s;
   for (const [id, upd] of Object.entries(ev.traces)) {
     const p = pending[id] || (pending[id] = {idx: upd.idx, x: upd.idx.map(() => []), y: upd.idx.map(() => [])});
@@ -246,7 +258,8 @@ class WebServer:
                 items = feed.since(seq)
                 if items:
                     seq = items[-1][0]
-                    data = json.dumps(event([shot for _, shot in items], path), separators=(",", ":"))
+                    data = json.dumps(event([shot for _, shot in items], path), separators=(",", ":"),
+                                      allow_nan=False)
                     handler.wfile.write(f"data: {data}\n\n".encode())
                     handler.wfile.flush()
                 self._closing.wait(SEND_PERIOD_S)

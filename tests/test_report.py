@@ -290,3 +290,41 @@ def test_plugin_writes_pictures_of_a_failed_test_only(pytester, pytestconfig):
     passed = Path((pytester.path / "passed.txt").read_text()) / "logs"
     assert "Path from above" in (failed / "00000001.html").read_text()
     assert (passed / "00000001.BIN").is_file() and not list(passed.glob("*.html"))
+
+
+def _shot(**values) -> tuple:
+    from sitl import web
+    return tuple(values.get(name, 0.0) for name in web.FIELDS)
+
+
+def test_live_path_is_split_as_the_report_splits_it():
+    from sitl import web
+    rolling, standing = int(report.HybridState.ROLLING), int(report.HybridState.ON_GROUND)
+    legs = [(1, standing), (0, 0), (0, 0), (1, rolling), (1, rolling), (1, standing), (0, 0), (1, rolling)] * 3
+    shots = [_shot(PE=float(i), PN=float(-i), Gnd=gnd, state=state) for i, (gnd, state) in enumerate(legs)]
+    splitter = web.PathSplitter()
+    live: list[tuple[list, list]] = [([], []) for _ in report.LEGS]
+    for batch in (shots[:1], shots[1:5], shots[5:6], shots[6:]):  # as the events cut them
+        for (xs, ys), (bx, by) in zip(live, splitter.add(batch)):
+            xs += bx
+            ys += by
+    kinds = [web._leg_kind(gnd, state) for gnd, state in legs]
+    expected = report.split_legs([float(i) for i in range(len(legs))], [float(-i) for i in range(len(legs))], kinds)
+    for (xs, ys), (ex, ey) in zip(live, expected):
+        while ex and ex[-1] is None:  # the report closes a leg the live page leaves open
+            ex.pop()
+            ey.pop()
+        while xs and xs[-1] is None:
+            xs.pop()
+            ys.pop()
+        assert (xs, ys) == (ex, ey)
+
+
+def test_live_event_carries_no_nan():
+    from sitl import web
+    shots = [_shot(t=0.04 * i, sim_s=0.04 * i, **{"BAT.Volt": float("nan"), "PN": float("inf")}) for i in range(3)]
+    ev = web.event(shots, web.PathSplitter())
+    text = json.dumps(ev, allow_nan=False)  # would raise on NaN
+    assert ev["status"]["north_m"] is None and "NaN" not in text
+    battery = ev["traces"]["battery"]
+    assert battery["y"][0] == [None, None, None] and len(battery["x"][0]) == 3
