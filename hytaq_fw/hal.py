@@ -181,7 +181,12 @@ class Hal(Protocol):
 
     @property
     def state_dir(self) -> Path:
-        """Where the parameter store (eeprom.parm) lives."""
+        """The board's filesystem (ArduPilot's AP_Filesystem): the parameter
+        store (eeprom.parm), the logs, and the files MAVFTP serves.
+
+        The firmware does its file I/O with Python's file functions, and only
+        on paths inside this directory.
+        """
 
     @property
     def log_dir(self) -> Path | None:

@@ -130,7 +130,7 @@ class Copter(GroundStationFacade):
 
         self.telemetry = Telemetry(self)
         self.radio = radio_record.RadioRecord(self)
-        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS])
+        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS], Path(hal.state_dir))
         self._log = None if hal.log_dir is None else VehicleLog(
             self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}", frozenset(unlogged_params))
         self.params.add_listener(self._on_param_change)

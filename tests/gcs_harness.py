@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -127,10 +128,10 @@ class Bench:
     """A GCS on real endpoints, pumped in simulated time (`dt_us` per update)."""
 
     def __init__(self, urls: tuple[str, ...] = ("tcp:127.0.0.1:0",), dt_us: int = 20_000,
-                 vehicle: FakeVehicle | None = None) -> None:
+                 vehicle: FakeVehicle | None = None, state_dir: Path | None = None) -> None:
         self.vehicle = vehicle or FakeVehicle(num_channels=max(2, len(urls)))
         self.endpoints = [open_endpoint(u) for u in urls]
-        self.gcs = GCS(self.vehicle, self.endpoints)
+        self.gcs = GCS(self.vehicle, self.endpoints, state_dir)
         self.vehicle.gcs = self.gcs
         self.dt_us = dt_us
         self.clients: list[mavutil.mavfile] = []

@@ -9,6 +9,7 @@ by simulated time (`vehicle.time_us()`), and flushes each channel once.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -16,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from hytaq_fw.enums import ModeReason
 from hytaq_fw.gcs import commands, params_protocol, standard_modes, streams
 from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
+from hytaq_fw.gcs.ftp import FtpServer
 from hytaq_fw.gcs.params_protocol import ParamListSender
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
 from hytaq_fw.gcs.vehicle_interface import GcsVehicle
@@ -27,8 +29,21 @@ STATUSTEXT_LEN = 50
 # USB identity of the APM2.5 (its ATmega32U2 USB bridge runs Arduino's Mega 2560 firmware).
 USB_VENDOR_ID = 0x2341
 USB_PRODUCT_ID = 0x0010
-CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+#: Every channel speaks MAVLink 2 (and reads MAVLink 1 and 2).
+BASE_CAPABILITIES = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+#: Each AUTOPILOT_VERSION capability and the message whose handler implements
+#: it: a capability is advertised exactly when its handler is registered.
+CAPABILITY_HANDLERS = {
+    M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT: M.MAVLINK_MSG_ID_PARAM_SET,
+    M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST: M.MAVLINK_MSG_ID_PARAM_SET,
+    M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT: M.MAVLINK_MSG_ID_COMMAND_INT,
+    M.MAV_PROTOCOL_CAPABILITY_FTP: M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    M.MAV_PROTOCOL_CAPABILITY_MISSION_INT: M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED:
+        M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+    M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT:
+        M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+}
 #: Port space kept free of paced traffic (streams, parameter lists) for
 #: replies: COMMAND_ACK, PARAM_VALUE, HEARTBEAT, STATUSTEXT.
 TX_RESERVE_BYTES = 128
@@ -91,7 +106,9 @@ def _rc_override_channels(msg: mavlink.MAVLink_rc_channels_override_message) -> 
 class GCS:
     """MAVLink to ground stations on every port, against the vehicle facade."""
 
-    def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort]) -> None:
+    def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort],
+                 state_dir: Path | None = None) -> None:
+        """`state_dir`: the board's filesystem, served by MAVFTP (None: no FTP)."""
         self.vehicle = vehicle
         self.params = vehicle.params
         sysid = self.params.get_int("SYSID_THISMAV")
@@ -122,6 +139,9 @@ class GCS:
             M.MAVLINK_MSG_ID_MISSION_COUNT: self._handle_mission_upload,
             M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._handle_mission_clear_all,
         }
+        self.ftp = None if state_dir is None else FtpServer(state_dir, self.params)
+        if self.ftp is not None:
+            self._handlers[M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL] = self._handle_ftp
 
     @property
     def stats(self) -> list[ChannelStats]:
@@ -170,6 +190,8 @@ class GCS:
             room -= plist.service(ch, self.params, now_us, room)
             for msg_id in schedule.due(now_us, values, room):
                 self.send_message(ch, msg_id, 0)
+            if self.ftp is not None:
+                self.ftp.service(ch, ch.tx_room() - TX_RESERVE_BYTES)
             if monitor_due:
                 standard_modes.send_available_modes_monitor(ch, v)
             ch.flush()
@@ -289,6 +311,11 @@ class GCS:
             ch.send(ch.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
                                               M.MAV_MISSION_ACCEPTED, msg.mission_type))
 
+    def _handle_ftp(self, ch: Channel, msg: mavlink.MAVLink_file_transfer_protocol_message,
+                    now_us: int) -> None:
+        if self.ftp is not None and msg.target_network == 0 and self._for_us(msg):
+            self.ftp.handle(ch, msg, now_us)
+
     def _handle_param_request_read(self, ch: Channel,
                                    msg: mavlink.MAVLink_param_request_read_message,
                                    now_us: int) -> None:
@@ -380,10 +407,19 @@ class GCS:
         """A telemetry radio on this channel: its free buffer paces the streams (ArduPilot)."""
         self._schedules[ch.index].radio_status(msg.txbuf)
 
+    @property
+    def capabilities(self) -> int:
+        """MAV_PROTOCOL_CAPABILITY bits of what the registered handlers implement."""
+        caps = BASE_CAPABILITIES
+        for bit, msg_id in CAPABILITY_HANDLERS.items():
+            if msg_id in self._handlers:
+                caps |= bit
+        return caps
+
     def _send_autopilot_version(self, ch: Channel) -> None:
         major, minor, patch = self.vehicle.firmware_version
         sw_version = ((major << 24) | (minor << 16) | (patch << 8)
                       | M.FIRMWARE_VERSION_TYPE_OFFICIAL)
         ch.send(ch.mav.autopilot_version_encode(
-            CAPABILITIES, sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            self.capabilities, sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
             USB_VENDOR_ID, USB_PRODUCT_ID, 0))
