@@ -313,7 +313,7 @@ class GCS:
 
     def _handle_ftp(self, ch: Channel, msg: mavlink.MAVLink_file_transfer_protocol_message,
                     now_us: int) -> None:
-        if self.ftp is not None and msg.target_network == 0 and self._for_us(msg):
+        if self.ftp is not None and self._for_us(msg):
             self.ftp.handle(ch, msg, now_us)
 
     def _handle_param_request_read(self, ch: Channel,
