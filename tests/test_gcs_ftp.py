@@ -406,3 +406,29 @@ def test_path_traversal_corpus_is_refused_and_touches_nothing_outside(client, st
     assert snapshot(tmp_path / "outside") == before
     assert (outside / "secret.txt").read_bytes() == b"secret"
     assert sorted(p.name for p in state.iterdir()) == ["dangling", "link_dir", "link_file", "logs", "ok.txt"]
+
+
+def test_random_requests_never_break_the_gcs_nor_touch_outside(client, state, tmp_path):
+    import random
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "keep.txt").write_bytes(b"keep")
+    os.symlink(outside, state / "out")
+    before = snapshot(outside)
+    rng = random.Random(17)
+    names = [b"/", b"logs", b"a.txt", b"../outside/keep.txt", b"out/keep.txt", b"@PARAM/param.pck", b"x\0y"]
+    for _ in range(1500):
+        opcode = rng.choice(list(range(0, 18)) + [128, 129, 255])
+        data = rng.choice(names) if rng.random() < 0.7 else bytes(rng.randrange(256) for _ in range(rng.randrange(60)))
+        if opcode == ftp.OP_RENAME:
+            data = rng.choice(names) + b"\0" + rng.choice(names)
+        client.send(opcode, data, offset=rng.choice([0, 1, 239, 100_000]),
+                    size=rng.choice([None, 0, 239, 240, 255]), session=rng.randrange(4),
+                    seq=rng.randrange(1 << 16))
+        client.bench.step()
+    drain(client.conn)
+    assert snapshot(outside) == before
+    assert client.bench.gcs.ftp.stats.requests > 1000
+    client.ok(ftp.OP_RESET_SESSIONS)
+    client.ok(ftp.OP_LIST_DIRECTORY, b"/")

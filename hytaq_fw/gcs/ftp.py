@@ -246,6 +246,8 @@ class FtpServer:
             reply = self._run(req)
         except FtpError as err:
             reply = self._nack(req, err)
+        except OSError as exc:  # a read or seek of the session's file failed
+            reply = self._nack(req, _os_error(exc))
         if reply is not None:
             self._last_key = key
             self._last_reply = reply
@@ -504,8 +506,13 @@ class FtpServer:
         req = burst.request
         f = self._file
         for sent in range(count):
-            f.seek(burst.offset)
-            data = f.read(burst.chunk_bytes)
+            try:
+                f.seek(burst.offset)
+                data = f.read(burst.chunk_bytes)
+            except OSError as exc:
+                self._burst = None
+                self._send(req, self._nack(req, _os_error(exc)))
+                return (sent + 1) * FRAME_BYTES
             burst.packets_left -= 1
             if not data:
                 payload = self._reply(req, burst.seq, OP_NACK, bytes((ERR_EOF,)), burst.offset, 1)
