@@ -1,6 +1,6 @@
 """MAVProxy's ftp and param modules against the real `hytaq-sitl` over TCP (SPEC §17).
 
-The param module loads the parameters by MAVFTP (``@PARAM/param.pck``), and
+The vehicle advertises FTP; the param module loads the parameters by MAVFTP (``@PARAM/param.pck``), and
 ``ftp list`` / ``ftp get`` fetch a finished log byte for byte.
 """
 
@@ -13,7 +13,7 @@ import zlib
 import pexpect
 import pytest
 from mavproxy_helper import FLAGS, MAVPROXY, mavproxy_home
-from sitl_process import Link, Sitl
+from sitl_process import Link, M, Sitl
 
 pytestmark = [pytest.mark.e2e, pytest.mark.peer, pytest.mark.slow,
               pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")]
@@ -43,6 +43,12 @@ def test_mavproxy_loads_parameters_by_ftp_and_gets_a_log(tmp_path):
     try:
         link = Link(sitl.tcp_url, source_system=254)
         count = link.param_request("SYSID_THISMAV").param_count
+        assert link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                            keep=True).result == M.MAV_RESULT_ACCEPTED
+        caps = link.wait("AUTOPILOT_VERSION").capabilities
+        assert caps == (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                        | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                        | M.MAV_PROTOCOL_CAPABILITY_FTP)
         mp = mavproxy_with_ftp(sitl.tcp_url, tmp_path)
         try:
             mp.expect(r"Received (\d+) parameters \(ftp\)")
