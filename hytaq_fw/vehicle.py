@@ -33,6 +33,7 @@ from . import (
 from .arming import ArmingMethod
 from .enums import ModeReason, Severity
 from .gcs import GCS, gcs_param_defs
+from .gcs.signing import KEY_FILE, SigningStore
 from .hal import Hal
 from .land_detector import LandDetector
 from .log_structures import ErrorSubsystem
@@ -130,7 +131,7 @@ class Copter(GroundStationFacade):
 
         self.telemetry = Telemetry(self)
         self.radio = radio_record.RadioRecord(self)
-        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS])
+        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS], SigningStore(Path(hal.state_dir) / KEY_FILE))
         self._log = None if hal.log_dir is None else VehicleLog(
             self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}", frozenset(unlogged_params))
         self.params.add_listener(self._on_param_change)
@@ -303,5 +304,6 @@ class Copter(GroundStationFacade):
     def shutdown(self) -> None:
         """Save the parameters and close the log (exit, reboot)."""
         self.param_store.close()
+        self.gcs.close()
         if self._log is not None:
             self._log.close()

@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import NoReturn
 
+from hytaq_fw.gcs.signing import KEY_FILE, SigningKeyError, SigningStore, StoredKey, read_key_file
 from hytaq_fw.params import ParamError, ParamFileError, ParamTable, parse_param_file
 from hytaq_fw.vehicle import all_param_checks, all_param_defs
 from sitl.endpoints import Endpoint, open_endpoint, parse_host_port
@@ -63,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--home", default="41.8349,-87.6270,180,0", metavar="LAT,LON,ALT,HDG", help="home location")
     p.add_argument("--no-log", action="store_true", help="no DataFlash log")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase (as MAVProxy's)")
     return p
 
 
@@ -150,6 +153,28 @@ def _check_defaults(paths: list[Path]) -> None:
             raise UsageError(str(exc)) from None
 
 
+def _signing_key(state_dir: Path, key_file: str | None) -> tuple[SigningStore, StoredKey | None]:
+    """The store, and the key to write to it (from ``--signing-key``), checked before anything is written.
+
+    Without ``--signing-key`` the stored key must be readable: a vehicle must
+    not start unlocked because its key file was damaged.
+    """
+    store = SigningStore(state_dir / KEY_FILE)
+    try:
+        stored = store.load()
+    except SigningKeyError as exc:
+        if key_file is None:
+            raise UsageError(f"{exc} (remove it, or give --signing-key)") from None
+        stored = None
+    if key_file is None:
+        return store, None
+    try:
+        key = read_key_file(Path(key_file))
+    except SigningKeyError as exc:
+        raise UsageError(f"--signing-key {exc}") from None
+    return store, StoredKey(key, 0 if stored is None else stored.timestamp)
+
+
 def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | None]:
     """Check the arguments, open everything; returns the simulation, READY fields and duration."""
     args = _parser().parse_args(argv)
@@ -174,6 +199,7 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
     out_urls = ([] if args.no_out else [_offset("udpout:127.0.0.1:14550", offset)]) + list(args.out)
     state_dir = Path(args.state_dir)
     _check_state_dir(state_dir)
+    signing_store, new_key = _signing_key(state_dir, args.signing_key)
 
     endpoints = []
     try:
@@ -185,6 +211,14 @@ def build(argv: list[str]) -> tuple[Simulation, dict[str, list[str]], float | No
             ep.close()
         raise UsageError(str(exc)) from None
     radio = None if station.name == "none" else XbeeLink(station, seed=args.seed)
+    if new_key is not None:
+        try:
+            signing_store.save(new_key)
+        except OSError as exc:
+            for ep in endpoints:
+                ep.close()
+            station.close()
+            raise UsageError(f"{signing_store.path}: cannot store the signing key ({exc.strerror or exc})") from None
     if args.wipe:
         (state_dir / "eeprom.parm").unlink(missing_ok=True)
     options = SimOptions(state_dir=state_dir, defaults_files=defaults, instance=args.instance, seed=args.seed,

@@ -6,6 +6,11 @@ pymavlink into a per-channel buffer that `flush` hands to the port once per
 GCS update. Each channel has its own sequence numbers, shared by the
 `ardupilotmega` encoder and the `all`-dialect one used for the standard-modes
 messages (AVAILABLE_MODES, CURRENT_MODE, AVAILABLE_MODES_MONITOR).
+
+With MAVLink 2 signing on (`Channel.set_signing`), both encoders sign with
+the channel's pymavlink signing state (link id = channel number), and the
+parser checks each frame's signature (`hytaq_fw.gcs.signing`) before it is
+decoded, by a decoder that knows no key.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import all as mavlink_all
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.gcs.signing import SIGNING_DROP_REASONS, Signing
 from hytaq_fw.hal import SerialPort, port_tx_space
 from hytaq_fw.mavlink_framing import (
     STX_V1,
@@ -29,7 +35,7 @@ from hytaq_fw.mavlink_framing import (
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
-DROP_REASONS = ("bad_crc", "truncated", "garbage", "unknown_id")
+DROP_REASONS = ("bad_crc", "truncated", "garbage", "unknown_id", *SIGNING_DROP_REASONS)
 
 
 @dataclass(slots=True)
@@ -40,7 +46,9 @@ class ChannelStats:
     its checksum, with unknown flags or a payload longer than its
     message's), ``truncated`` (a frame cut short by
     the start of the next one), ``garbage`` (runs of bytes outside any frame)
-    and ``unknown_id`` (a well-formed frame of a message the dialect lacks).
+    and ``unknown_id`` (a well-formed frame of a message the dialect lacks);
+    with signing on, ``unsigned``, ``bad_signature`` and ``replayed`` (see
+    `hytaq_fw.gcs.signing`).
     `tx_dropped` counts frames the port refused (no peer, or its buffer full).
     """
 
@@ -62,7 +70,7 @@ class FrameParser:
     per message.
     """
 
-    __slots__ = ("_mav", "_buf", "_dropped", "_pending", "_pending_end")
+    __slots__ = ("_mav", "_buf", "_dropped", "_pending", "_pending_end", "signing")
 
     def __init__(self, mav: mavlink.MAVLink, dropped: dict[str, int]) -> None:
         self._mav = mav
@@ -72,6 +80,8 @@ class FrameParser:
         # starts inside its span it was truncated, otherwise `_pending`.
         self._pending: str | None = None
         self._pending_end = 0
+        #: Checks signatures before decoding when set (signing on).
+        self.signing: Signing | None = None
 
     def _settle(self, reason: str) -> None:
         self._dropped[reason] += 1
@@ -81,6 +91,7 @@ class FrameParser:
         """Decoded messages completed by `data`, in order."""
         buf = self._buf
         buf += data
+        signing = self.signing
         n = len(buf)
         out = []
         i = 0
@@ -112,6 +123,13 @@ class FrameParser:
                     reason = "bad_crc"
                 elif not checksum_ok(buf, i):
                     reason = "bad_crc"
+                elif signing is not None and (refused := signing.check(buf, i, length)) is not None:
+                    # A whole frame, refused: what follows it is not looked for inside it.
+                    if self._pending is not None:
+                        self._settle("truncated")
+                    self._dropped[refused] += 1
+                    i += length
+                    continue
                 else:
                     try:
                         msg = self._mav.decode(buf[i:i + length])
@@ -149,7 +167,10 @@ class Channel:
         self._tx = _TxBuffer()
         self.mav = mavlink.MAVLink(self._tx, sysid, COMPONENT_ID)
         self._mav_all = mavlink_all.MAVLink(self._tx, sysid, COMPONENT_ID)
-        self._parser = FrameParser(self.mav, self.stats.dropped)
+        # One signing state for both encoders (the classes differ by module only).
+        self._mav_all.signing = self.mav.signing  # type: ignore[assignment]
+        # Decodes without a key: signatures are checked by the parser, by reason.
+        self._parser = FrameParser(mavlink.MAVLink(None, sysid, COMPONENT_ID), self.stats.dropped)
         self._sent_before_flush = 0
 
     @property
@@ -160,6 +181,26 @@ class Channel:
     def sysid(self, value: int) -> None:
         self.mav.srcSystem = value
         self._mav_all.srcSystem = value
+
+    def set_signing(self, signing: Signing | None) -> None:
+        """Sign what is sent and accept only signed input (`signing`), or neither (None)."""
+        state = self.mav.signing
+        self._parser.signing = signing
+        if signing is None:
+            state.secret_key = None
+            state.sign_outgoing = False
+            return
+        state.secret_key = signing.key
+        state.link_id = self.index
+        state.timestamp = max(state.timestamp, signing.timestamp)
+        state.sign_outgoing = True
+
+    def signing_timestamp(self, at_least: int) -> int:
+        """Raise the signing timestamp to `at_least`; the timestamp it signs with next."""
+        state = self.mav.signing
+        if state.timestamp < at_least:
+            state.timestamp = at_least
+        return int(state.timestamp)
 
     def receive(self) -> list[mavlink.MAVLink_message]:
         """Messages that arrived since the last call."""

@@ -4,6 +4,7 @@
 uses the `SRn_*` stream rates). The scheduler calls `update()` (50 Hz
 suggested): it reads and handles every channel's input, sends what is due
 by simulated time (`vehicle.time_us()`), and flushes each channel once.
+With a `SigningStore`, MAVLink 2 signing is as ArduPilot's (`hytaq_fw.gcs.signing`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from hytaq_fw.enums import ModeReason
 from hytaq_fw.gcs import commands, params_protocol, standard_modes, streams
 from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
 from hytaq_fw.gcs.params_protocol import ParamListSender
+from hytaq_fw.gcs.signing import SigningKeeper, SigningStore
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
 from hytaq_fw.gcs.vehicle_interface import GcsVehicle
 from hytaq_fw.hal import SerialPort
@@ -91,7 +93,8 @@ def _rc_override_channels(msg: mavlink.MAVLink_rc_channels_override_message) -> 
 class GCS:
     """MAVLink to ground stations on every port, against the vehicle facade."""
 
-    def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort]) -> None:
+    def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort],
+                 signing_store: SigningStore | None = None) -> None:
         self.vehicle = vehicle
         self.params = vehicle.params
         sysid = self.params.get_int("SYSID_THISMAV")
@@ -121,7 +124,11 @@ class GCS:
             M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._handle_mission_request_list,
             M.MAVLINK_MSG_ID_MISSION_COUNT: self._handle_mission_upload,
             M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._handle_mission_clear_all,
+            M.MAVLINK_MSG_ID_SETUP_SIGNING: self._handle_setup_signing,
         }
+        self.signing = SigningKeeper(signing_store, self.channels)
+        if self.signing.boot_error is not None:
+            self.send_text(M.MAV_SEVERITY_ERROR, self.signing.boot_error)
 
     @property
     def stats(self) -> list[ChannelStats]:
@@ -136,6 +143,7 @@ class GCS:
             return
         v = self.vehicle
         now_us = v.time_us()
+        self.signing.tick(now_us)
         for ch in self.channels:
             for msg in ch.receive():
                 self._handle(ch, msg, now_us)
@@ -173,6 +181,15 @@ class GCS:
             if monitor_due:
                 standard_modes.send_available_modes_monitor(ch, v)
             ch.flush()
+        self._signing_note(self.signing.after_send())
+
+    def close(self) -> None:
+        """At shutdown (exit, reboot): store what must outlive it (the signing timestamp)."""
+        self._signing_note(self.signing.close())
+
+    def _signing_note(self, text: str | None) -> None:
+        if text is not None:
+            self.send_text(M.MAV_SEVERITY_WARNING, text)
 
     def send_text(self, severity: int, text: str) -> None:
         """STATUSTEXT on every channel (MAV_SEVERITY_*); long texts go in chunks."""
@@ -375,6 +392,18 @@ class GCS:
                          now_us: int) -> None:
         if msg.tc1 == 0:
             ch.send(ch.mav.timesync_encode(now_us * 1000, msg.ts1))
+
+    def _handle_setup_signing(self, ch: Channel, msg: mavlink.MAVLink_setup_signing_message,
+                              now_us: int) -> None:
+        """A new signing key: accepted on channel 0 (the TCP server, the board's USB) only."""
+        if not self._for_us(msg):
+            return
+        if ch.index != 0:
+            self.send_text(M.MAV_SEVERITY_WARNING,
+                           f"Signing setup refused on channel {ch.index}: only on channel 0 (USB)")
+            return
+        self.send_text(M.MAV_SEVERITY_INFO, self.signing.setup(bytes(msg.secret_key),
+                                                               msg.initial_timestamp, now_us))
 
     def _handle_radio_status(self, ch: Channel, msg: Any, now_us: int) -> None:
         """A telemetry radio on this channel: its free buffer paces the streams (ArduPilot)."""
