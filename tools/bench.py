@@ -8,9 +8,10 @@ a hover at 2 m, at the default rates (100 Hz loop, physics 400 Hz):
 - firmware + plant, no I/O (no endpoints, radio or log);
 - full stack: MAVLink TCP server with a connected client, the UDP output,
   the XBee link on a TCP station port with a reader (both clients in
-  another process), and DataFlash logging.
+  another process), and DataFlash logging; with ``--signing``, also with a
+  MAVLink 2 signing key set (every frame sent is signed).
 
-    python tools/bench.py [--seconds S] [--repeats N] [--json]
+    python tools/bench.py [--seconds S] [--repeats N] [--json] [--signing]
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import time
 import timeit
 from pathlib import Path
 
+from hytaq_fw.gcs.signing import KEY_FILE, SigningStore, StoredKey
 from sitl.endpoints import open_endpoint
 from sitl.main import DEFAULT_PARAMS
 from sitl.plant import Plant, PlantModel
@@ -86,13 +88,15 @@ while True:
 """
 
 
-def full_stack(csv: bytes, seconds: float) -> float:
+def full_stack(csv: bytes, seconds: float, signing: bool = False) -> float:
     """Firmware + plant + MAVLink (TCP client + UDP out) + XBee + DataFlash log.
 
     The ground station and the radio's host are another process, which reads
     everything the emulator sends, so only the emulator's own CPU is counted.
     """
     with tempfile.TemporaryDirectory() as tmp:
+        if signing:
+            SigningStore(Path(tmp) / KEY_FILE).save(StoredKey(bytes(range(1, 33)), 0))
         tcp = open_endpoint("tcp:127.0.0.1:0")
         station = open_station_port("tcp:127.0.0.1:0")
         drainer = subprocess.Popen([sys.executable, "-c", _DRAINER, tcp.url.split(":")[2], station.name.split(":")[2]],
@@ -125,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per measurement")
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure; the best is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--signing", action="store_true", help="full stack also with MAVLink 2 signing on")
     args = parser.parse_args(argv)
     runs = [plant_step_us() for _ in range(args.repeats)]
     step = {k: min(r[k] for r in runs) for k in runs[0]}
@@ -140,13 +145,21 @@ def main(argv: list[str] | None = None) -> int:
             "hover": best_of(args.repeats, lambda: full_stack(HOVER, args.seconds)),
         },
     }
+    if args.signing:
+        result["full_stack_signed_sim_s_per_cpu_s"] = {
+            "rolling": best_of(args.repeats, lambda: full_stack(ROLLING, args.seconds, signing=True)),
+            "hover": best_of(args.repeats, lambda: full_stack(HOVER, args.seconds, signing=True)),
+        }
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     print(f"plant step (us):          aerial {step['aerial']:.1f}   ground {step['ground']:.1f}")
     for key, label in (("plant_only_sim_s_per_cpu_s", "plant alone"),
                        ("firmware_plant_sim_s_per_cpu_s", "firmware + plant"),
-                       ("full_stack_sim_s_per_cpu_s", "full stack")):
+                       ("full_stack_sim_s_per_cpu_s", "full stack"),
+                       ("full_stack_signed_sim_s_per_cpu_s", "full stack, signed")):
+        if key not in result:
+            continue
         figures = "   ".join(f"{k} {v:6.1f}" for k, v in result[key].items())
         print(f"{label + ' (sim s / CPU s):':34s}{figures}")
     return 0
