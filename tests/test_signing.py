@@ -238,7 +238,7 @@ def test_setup_refused_on_udp(bench):
     bench.clients.append(udp)
     udp.mav.setup_signing_send(1, 1, list(KEY), T0)
     refusal = bench.wait(udp, "STATUSTEXT", lambda m: "Signing setup refused" in m.text)
-    assert refusal is not None and "channel 1" in refusal.text
+    assert refusal is not None and refusal.text == "Signing setup refused: channel 1 is not USB"
     assert bench.gcs.signing.signing is None
     tcp = bench.tcp_client()
     assert _arm(bench, tcp).result == M.MAV_RESULT_ACCEPTED, "still unsigned: no key was set"
@@ -283,6 +283,14 @@ def test_key_survives_a_restart_and_time_goes_on(bench, tmp_path):
     _keyed(bench, keyed, timestamp=0)  # listens first: its clock follows the vehicle's
     assert bench.wait(keyed, "HEARTBEAT", lambda m: m.get_signed())
     assert _arm(bench, keyed).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_setup_with_a_timestamp_over_48_bits_is_refused(bench, tmp_path):
+    gcs_link = bench.tcp_client()
+    _heard(bench, gcs_link)
+    gcs_link.mav.setup_signing_send(1, 1, list(KEY), 1 << 63)
+    assert bench.wait(gcs_link, "STATUSTEXT", lambda m: "timestamp over 48 bits" in m.text)
+    assert bench.gcs.signing.signing is None and not (tmp_path / KEY_FILE).exists()
 
 
 def test_close_stores_the_last_timestamp(bench, tmp_path):

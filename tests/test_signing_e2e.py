@@ -21,18 +21,22 @@ INTRUDER = 254
 def signed_link(url: str, key: bytes = KEY) -> Link:
     """A ground station with the key (pymavlink's `setup_signing`, its clock the wall clock).
 
-    It speaks first, so that the vehicle takes up its timestamp if it is the
-    later one; what the vehicle signed before that is refused by pymavlink
-    as too old and skipped here.
+    It speaks first (heartbeats), so that the vehicle takes up its timestamp
+    if it is the later one; what the vehicle signed before that is refused by pymavlink
+    as too old (or, just after the key was set, as unsigned) and skipped here.
     """
     link = Link(url)  # hears the vehicle (MAVLink 2) before it has the key
     link.conn.setup_signing(key, sign_outgoing=True)
     link.pending.clear()
-    link.heartbeat()
     wall_end = time.monotonic() + link.wall_timeout_s
+    next_beat = 0.0
     while True:
+        if time.monotonic() >= next_beat:  # again, as MAVProxy does, in case the first came too early
+            link.heartbeat()
+            next_beat = time.monotonic() + 0.5
         msg = link.conn.recv_match(blocking=True, timeout=0.5)
-        if msg is not None and msg.get_type() != "BAD_DATA":
+        # pymavlink checks no signature on messages its dialect lacks (UNKNOWN_n).
+        if msg is not None and msg.get_type() != "BAD_DATA" and not msg.get_type().startswith("UNKNOWN"):
             assert msg.get_signed()
             link._note(msg)
             return link
@@ -104,7 +108,7 @@ def test_setup_over_udp_refused_setup_over_tcp_and_zero_key(tmp_path):
         udp.heartbeat()  # a listening UDP port sends only once it has heard someone
         udp.wait("HEARTBEAT", sim_timeout_s=None)
         udp.mav.setup_signing_send(1, 1, list(KEY), 0)
-        assert "only on channel 0" in udp.wait_text("Signing setup refused")
+        assert udp.wait_text("Signing setup refused") == "Signing setup refused: channel 1 is not USB"
         tcp = Link(sitl.tcp_url)
         assert tcp.arm().result == M.MAV_RESULT_ACCEPTED, "no key was set: unsigned still works"
         assert tcp.arm(False).result == M.MAV_RESULT_ACCEPTED

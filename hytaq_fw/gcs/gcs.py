@@ -400,7 +400,7 @@ class GCS:
             return
         if ch.index != 0:
             self.send_text(M.MAV_SEVERITY_WARNING,
-                           f"Signing setup refused on channel {ch.index}: only on channel 0 (USB)")
+                           f"Signing setup refused: channel {ch.index} is not USB")
             return
         self.send_text(M.MAV_SEVERITY_INFO, self.signing.setup(bytes(msg.secret_key),
                                                                msg.initial_timestamp, now_us))

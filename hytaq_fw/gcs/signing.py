@@ -46,6 +46,8 @@ KEY_BYTES = 32
 KEY_FILE = "signing.key"
 #: Timestamp units per second (10 us).
 TICKS_PER_S = 100_000
+#: Timestamps are 48-bit (six bytes of the signature block).
+TIMESTAMP_LIMIT = 1 << 48
 #: How far behind the vehicle's timestamp a new stream may start (MAVLink's one minute).
 NEW_STREAM_WINDOW = 60 * TICKS_PER_S
 #: The stored timestamp is rewritten whenever the live one is this far ahead of it.
@@ -166,13 +168,14 @@ class SigningStore:
             key = b""
         if len(key) != KEY_BYTES:
             raise SigningKeyError(self.path, key_line, "key: expected 64 hex digits")
-        if not ts_text.isdigit() or int(ts_text) >= 1 << 48:
+        if not ts_text.isdigit() or int(ts_text) >= TIMESTAMP_LIMIT:
             raise SigningKeyError(self.path, ts_line, "timestamp: expected an integer 0 .. 2^48-1")
         return StoredKey(key, int(ts_text))
 
     def save(self, stored: StoredKey) -> None:
         """Write the store atomically (temporary file, fsync, rename); raises OSError."""
         directory = self.path.parent
+        directory.mkdir(parents=True, exist_ok=True)
         text = f"{_HEADER}key {stored.key.hex()}\ntimestamp {stored.timestamp}\n"
         fd, tmp_name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
         try:
@@ -302,7 +305,10 @@ class SigningKeeper:
 
     def setup(self, key: bytes, initial_timestamp: int, now_us: int) -> str:
         """SETUP_SIGNING: a new key (all zero: signing off) from `initial_timestamp`
-        on, never going back. Returns the text for the ground station."""
+        on, never going back. Returns the text for the ground station (a
+        timestamp that a store could not hold is refused)."""
+        if not 0 <= initial_timestamp < TIMESTAMP_LIMIT - BOOT_MARGIN:
+            return "Signing setup refused: timestamp over 48 bits"
         live = self._saved if self.signing is None else self.signing.timestamp
         ts = max(initial_timestamp, live)
         off = key_is_zero(key)
