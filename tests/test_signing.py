@@ -293,6 +293,24 @@ def test_setup_with_a_timestamp_over_48_bits_is_refused(bench, tmp_path):
     assert bench.gcs.signing.signing is None and not (tmp_path / KEY_FILE).exists()
 
 
+def test_a_key_that_cannot_be_stored_is_reported(tmp_path):
+    (tmp_path / "not-a-dir").write_text("")
+    b = Bench(("tcp:127.0.0.1:0",))
+    try:
+        b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / "not-a-dir" / KEY_FILE))
+        b.vehicle.gcs = b.gcs
+        conn = b.tcp_client()
+        _heard(b, conn)
+        boot_texts = "".join(m.text for m in b.collect(conn, 0.1) if m.get_type() == "STATUSTEXT")
+        assert "cannot read: Not a directory; signing off" in boot_texts
+        conn.mav.setup_signing_send(1, 1, list(KEY), T0)
+        conn.setup_signing(KEY, sign_outgoing=True, initial_timestamp=T0, link_id=7)
+        assert b.wait(conn, "STATUSTEXT", lambda m: m.text.startswith("Signing key not stored"))
+        assert b.gcs.signing.signing is not None, "live all the same, as a parameter that could not be saved"
+    finally:
+        b.close()
+
+
 def test_close_stores_the_last_timestamp(bench, tmp_path):
     gcs_link = bench.tcp_client()
     _setup(bench, gcs_link)
