@@ -10,6 +10,8 @@ than `NEW_STREAM_WINDOW` behind the vehicle's own). The signature is checked
 first, so a forged frame cannot move a stream's timestamp. A stream is
 (system id, component id, link id) of the sender; the table is shared by
 the channels, so a frame heard on one link cannot be replayed on another.
+Unlike ArduPilot, which takes anything on its USB port (channel 0), channel
+0 here, the TCP server any local process can reach, requires signatures too.
 
 The timestamp is in 10 us units since 2015-01-01. There is no wall clock
 on board, so the vehicle's timestamp is the stored one, plus `BOOT_MARGIN`
@@ -54,7 +56,8 @@ NEW_STREAM_WINDOW = 60 * TICKS_PER_S
 SAVE_STEP = 30 * TICKS_PER_S
 #: Added to the stored timestamp at boot: covers what was not saved, then the window.
 BOOT_MARGIN = SAVE_STEP + NEW_STREAM_WINDOW
-#: Streams remembered; beyond that the one heard longest ago is forgotten.
+#: Streams remembered; beyond that the one with the oldest timestamp is forgotten
+#: (only a sender with the key can start a stream).
 MAX_STREAMS = 64
 #: Messages accepted without a valid signature (ArduPilot: a radio's own status).
 UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
