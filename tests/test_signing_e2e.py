@@ -161,3 +161,17 @@ def test_bad_key_files_exit_2(tmp_path):
     import hashlib
 
     assert SigningStore(state / KEY_FILE).load().key == hashlib.sha256(b"sesame").digest()
+
+
+def test_key_holds_across_a_reboot_command(tmp_path):
+    key_file = tmp_path / "vehicle.key"
+    key_file.write_bytes(KEY)
+    with Sitl(tmp_path / "vehicle", "--signing-key", str(key_file)) as sitl:
+        gcs = signed_link(sitl.tcp_url)
+        assert gcs.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == M.MAV_RESULT_ACCEPTED
+        gcs.wait("HEARTBEAT", lambda m: gcs.reboots == 1, sim_timeout_s=10.0)
+        intruder = Link(sitl.tcp_url, source_system=INTRUDER)
+        refused(intruder, gcs, lambda: intruder.mav.command_long_send(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        assert gcs.arm().result == M.MAV_RESULT_ACCEPTED
+        intruder.close()
+        gcs.close()
