@@ -95,6 +95,8 @@ class Copter(GroundStationFacade):
             self.params.set_default(name, value)
         for path in defaults_files:
             boot_warnings += self.params.load_defaults(path)
+        signing_store = SigningStore(Path(hal.state_dir) / KEY_FILE)
+        signing_store.read_at_boot()  # before the parameter store takes its reserve descriptor
         self.param_store = ParamStore(self.params, Path(hal.state_dir) / "eeprom.parm")
         boot_warnings += self.param_store.load()
         v = self.params.values
@@ -131,7 +133,7 @@ class Copter(GroundStationFacade):
 
         self.telemetry = Telemetry(self)
         self.radio = radio_record.RadioRecord(self)
-        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS], SigningStore(Path(hal.state_dir) / KEY_FILE))
+        self.gcs = GCS(self, hal.gcs_ports[:MAX_GCS_CHANNELS], signing_store)
         self._log = None if hal.log_dir is None else VehicleLog(
             self, Path(hal.log_dir), f"{FIRMWARE_NAME} Copter {self.version_string}", frozenset(unlogged_params))
         self.params.add_listener(self._on_param_change)

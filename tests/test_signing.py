@@ -293,16 +293,31 @@ def test_setup_with_a_timestamp_over_48_bits_is_refused(bench, tmp_path):
     assert bench.gcs.signing.signing is None and not (tmp_path / KEY_FILE).exists()
 
 
+def test_a_key_that_cannot_be_read_at_boot_locks_the_vehicle(tmp_path):
+    (tmp_path / KEY_FILE).write_text("key 12\ntimestamp 5\n")
+    b = Bench(("tcp:127.0.0.1:0",))
+    try:
+        b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / KEY_FILE))
+        b.vehicle.gcs = b.gcs
+        assert b.gcs.signing.boot_error.endswith("key: expected 64 hex digits; all input refused")
+        conn = b.tcp_client()
+        conn.mav.command_long_send(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)  # MAVLink 1, unsigned
+        b.step(5)
+        assert not b.vehicle.called("arm") and b.gcs.stats[0].dropped["unsigned"] >= 1
+    finally:
+        b.close()
+
+
 def test_a_key_that_cannot_be_stored_is_reported(tmp_path):
     (tmp_path / "not-a-dir").write_text("")
     b = Bench(("tcp:127.0.0.1:0",))
     try:
         b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / "not-a-dir" / KEY_FILE))
         b.vehicle.gcs = b.gcs
+        assert b.gcs.signing.boot_error is None and b.gcs.signing.signing is None
         conn = b.tcp_client()
         _heard(b, conn)
-        boot_texts = "".join(m.text for m in b.collect(conn, 0.1) if m.get_type() == "STATUSTEXT")
-        assert "cannot read: Not a directory; signing off" in boot_texts
+        b.collect(conn, 0.1)
         conn.mav.setup_signing_send(1, 1, list(KEY), T0)
         conn.setup_signing(KEY, sign_outgoing=True, initial_timestamp=T0, link_id=7)
         assert b.wait(conn, "STATUSTEXT", lambda m: m.text.startswith("Signing key not stored"))

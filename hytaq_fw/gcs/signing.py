@@ -134,21 +134,37 @@ class SigningStore:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self._at_boot: StoredKey | SigningKeyError | None = None
+        self._read_at_boot = False
+
+    def read_at_boot(self) -> StoredKey | SigningKeyError | None:
+        """`load`'s result (or its error), read once: the vehicle reads the key
+        first at a boot, with the descriptor the parameter store's reserve
+        has just freed, before that store takes its reserve back."""
+        if not self._read_at_boot:
+            self._read_at_boot = True
+            try:
+                self._at_boot = self.load()
+            except SigningKeyError as err:
+                self._at_boot = err
+        return self._at_boot
 
     def load(self) -> StoredKey | None:
         """The stored key, None if there is none; raises `SigningKeyError` for a bad file.
 
-        Temporary files a crash left behind are removed first.
+        Temporary files a crash left behind are removed first. Whether there
+        is a key is asked without a file descriptor, so that a process out
+        of them still knows it has one.
         """
-        for leftover in self.path.parent.glob(f".{self.path.name}.*.tmp"):
-            try:
+        try:
+            for leftover in self.path.parent.glob(f".{self.path.name}.*.tmp"):
                 leftover.unlink()
-            except OSError:
-                pass  # a read-only directory: the store itself is whole
+        except OSError:
+            pass  # a read-only directory, or no descriptor: the store itself is whole
+        if not self.path.exists():
+            return None
         try:
             text = self.path.read_text(encoding="ascii")
-        except FileNotFoundError:
-            return None
         except (OSError, UnicodeDecodeError) as err:
             reason = err.strerror if isinstance(err, OSError) else "not ASCII text"
             raise SigningKeyError(self.path, 0, f"cannot read: {reason or err}") from None
@@ -265,14 +281,16 @@ class SigningKeeper:
         self.store = store
         self.links = links
         self.signing: Signing | None = None
-        #: Why the stored key could not be used at boot (signing stays off), or None.
+        #: Why the stored key could not be read at boot, or None.
         self.boot_error: str | None = None
         self._saved = 0  # the stored timestamp
         self._next_save = 0
-        try:
-            stored = None if store is None else store.load()
-        except SigningKeyError as err:
-            self.boot_error = f"{err}; signing off"
+        stored = None if store is None else store.read_at_boot()
+        if isinstance(stored, SigningKeyError):
+            # A key is there but cannot be read: the vehicle stays locked (a key
+            # nobody has) rather than start open; --signing-key replaces it.
+            self.boot_error = f"{stored}; all input refused"
+            self._enable(Signing(os.urandom(KEY_BYTES), 0))
             stored = None
         if stored is not None:
             self._saved = stored.timestamp
