@@ -4,6 +4,7 @@
 uses the `SRn_*` stream rates). The scheduler calls `update()` (50 Hz
 suggested): it reads and handles every channel's input, sends what is due
 by simulated time (`vehicle.time_us()`), and flushes each channel once.
+With a `SigningStore`, MAVLink 2 signing is as ArduPilot's (`hytaq_fw.gcs.signing`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from hytaq_fw.gcs.channel import COMPONENT_ID, Channel, ChannelStats
 from hytaq_fw.gcs.ftp import FtpServer
 from hytaq_fw.gcs.log_transfer import LogTransfer
 from hytaq_fw.gcs.params_protocol import ParamListSender
+from hytaq_fw.gcs.signing import SigningKeeper, SigningStore
 from hytaq_fw.gcs.streams import STREAM_GROUPS, StreamSchedule
 from hytaq_fw.gcs.vehicle_interface import GcsVehicle
 from hytaq_fw.hal import SerialPort
@@ -108,7 +110,7 @@ class GCS:
     """MAVLink to ground stations on every port, against the vehicle facade."""
 
     def __init__(self, vehicle: GcsVehicle, ports: Sequence[SerialPort],
-                 state_dir: Path | None = None) -> None:
+                 state_dir: Path | None = None, signing_store: SigningStore | None = None) -> None:
         """`state_dir`: the board's filesystem, served by MAVFTP (None: no FTP)."""
         self.vehicle = vehicle
         self.params = vehicle.params
@@ -144,10 +146,14 @@ class GCS:
             M.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self.logs.handle_request_data,
             M.MAVLINK_MSG_ID_LOG_REQUEST_END: self.logs.handle_request_end,
             M.MAVLINK_MSG_ID_LOG_ERASE: self.logs.handle_erase,
+            M.MAVLINK_MSG_ID_SETUP_SIGNING: self._handle_setup_signing,
         }
         self.ftp = None if state_dir is None else FtpServer(state_dir, self.params)
         if self.ftp is not None:
             self._handlers[M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL] = self._handle_ftp
+        self.signing = SigningKeeper(signing_store, self.channels)
+        if self.signing.boot_error is not None:
+            self.send_text(M.MAV_SEVERITY_ERROR, self.signing.boot_error)
 
     @property
     def stats(self) -> list[ChannelStats]:
@@ -162,6 +168,7 @@ class GCS:
             return
         v = self.vehicle
         now_us = v.time_us()
+        self.signing.tick(now_us)
         for ch in self.channels:
             for msg in ch.receive():
                 self._handle(ch, msg, now_us)
@@ -203,6 +210,15 @@ class GCS:
             if monitor_due:
                 standard_modes.send_available_modes_monitor(ch, v)
             ch.flush()
+        self._signing_note(self.signing.after_send())
+
+    def close(self) -> None:
+        """At shutdown (exit, reboot): store what must outlive it (the signing timestamp)."""
+        self._signing_note(self.signing.close())
+
+    def _signing_note(self, text: str | None) -> None:
+        if text is not None:
+            self.send_text(M.MAV_SEVERITY_WARNING, text)
 
     def send_text(self, severity: int, text: str) -> None:
         """STATUSTEXT on every channel (MAV_SEVERITY_*); long texts go in chunks."""
@@ -410,6 +426,18 @@ class GCS:
                          now_us: int) -> None:
         if msg.tc1 == 0:
             ch.send(ch.mav.timesync_encode(now_us * 1000, msg.ts1))
+
+    def _handle_setup_signing(self, ch: Channel, msg: mavlink.MAVLink_setup_signing_message,
+                              now_us: int) -> None:
+        """A new signing key: accepted on channel 0 (the TCP server, the board's USB) only."""
+        if not self._for_us(msg):
+            return
+        if ch.index != 0:
+            self.send_text(M.MAV_SEVERITY_WARNING,
+                           f"Signing setup refused: channel {ch.index} is not USB")
+            return
+        self.send_text(M.MAV_SEVERITY_INFO, self.signing.setup(bytes(msg.secret_key),
+                                                               msg.initial_timestamp, now_us))
 
     def _handle_radio_status(self, ch: Channel, msg: Any, now_us: int) -> None:
         """A telemetry radio on this channel: its free buffer paces the streams (ArduPilot)."""
