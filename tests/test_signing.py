@@ -158,7 +158,7 @@ def test_refused_frame_does_not_hide_the_next(tmp_path):
 def bench(tmp_path):
     """A GCS on a TCP server (channel 0) and a UDP listener (channel 1), storing its key in tmp_path."""
     b = Bench(("tcp:127.0.0.1:0", "udpin:127.0.0.1:0"))
-    b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / KEY_FILE))
+    b.gcs = GCS(b.vehicle, b.endpoints, signing_store=SigningStore(tmp_path / KEY_FILE))
     b.vehicle.gcs = b.gcs
     yield b
     b.close()
@@ -272,7 +272,7 @@ def test_key_survives_a_restart_and_time_goes_on(bench, tmp_path):
     bench.clients.remove(gcs_link)
     # The restart: a new GCS on the same store, its clock back at 0.
     bench.vehicle.now_us = 0
-    bench.gcs = GCS(bench.vehicle, bench.endpoints, SigningStore(tmp_path / KEY_FILE))
+    bench.gcs = GCS(bench.vehicle, bench.endpoints, signing_store=SigningStore(tmp_path / KEY_FILE))
     bench.vehicle.gcs = bench.gcs
     restarted = bench.gcs.signing.signing
     assert restarted is not None and restarted.key == KEY
@@ -297,7 +297,7 @@ def test_a_key_that_cannot_be_read_at_boot_locks_the_vehicle(tmp_path):
     (tmp_path / KEY_FILE).write_text("key 12\ntimestamp 5\n")
     b = Bench(("tcp:127.0.0.1:0",))
     try:
-        b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / KEY_FILE))
+        b.gcs = GCS(b.vehicle, b.endpoints, signing_store=SigningStore(tmp_path / KEY_FILE))
         b.vehicle.gcs = b.gcs
         assert b.gcs.signing.boot_error.endswith("key: expected 64 hex digits; all input refused")
         conn = b.tcp_client()
@@ -312,7 +312,7 @@ def test_a_key_that_cannot_be_stored_is_reported(tmp_path):
     (tmp_path / "not-a-dir").write_text("")
     b = Bench(("tcp:127.0.0.1:0",))
     try:
-        b.gcs = GCS(b.vehicle, b.endpoints, SigningStore(tmp_path / "not-a-dir" / KEY_FILE))
+        b.gcs = GCS(b.vehicle, b.endpoints, signing_store=SigningStore(tmp_path / "not-a-dir" / KEY_FILE))
         b.vehicle.gcs = b.gcs
         assert b.gcs.signing.boot_error is None and b.gcs.signing.signing is None
         conn = b.tcp_client()
