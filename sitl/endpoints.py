@@ -43,6 +43,7 @@ from typing import Protocol, runtime_checkable
 from hytaq_fw.mavlink_framing import (
     STX_V1,
     STX_V2,
+    checksum_ok,
     first_message,
     frame_length,
     header_length,
@@ -87,7 +88,9 @@ class FrameReassembler:
     Only what can begin a message is held back (a header still arriving, or
     a plausible header whose frame is, with no whole message inside it yet):
     bytes that cannot, such as a flood's last 0xFE, pass on at once rather
-    than hold up the frames behind them.
+    than hold up the frames behind them. A complete frame is passed on as
+    one piece only if its checksum holds: a damaged one is scanned inside,
+    so that a message starting in it is never split between two reads.
     """
 
     __slots__ = ("_buf",)
@@ -120,6 +123,10 @@ class FrameReassembler:
                 if first_message(buf, i + 1) < 0:
                     break
                 i = next_marker(buf, i + 1)  # cut short by a whole message: pass it on
+                continue
+            if not checksum_ok(buf, i):
+                # Not a frame: one may start inside it (and end beyond it).
+                i = next_marker(buf, i + 1)
                 continue
             i += length
         out = bytes(buf[:i])
