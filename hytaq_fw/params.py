@@ -480,6 +480,8 @@ def _parse_line(text: str) -> tuple[str, float] | str | None:
     if not text:
         return None
     fields = [f for f in _SEPARATORS_RE.split(text) if f]
+    if not fields:
+        return f"no parameter name, only separators {_quote(text)}"
     name = fields[0]
     if not _NAME_RE.match(name):
         return f"bad parameter name {_quote(name)}"
