@@ -204,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sim, ready, duration = build(sys.argv[1:] if argv is None else argv)
     except UsageError as exc:
-        print(f"hytaq-sitl: error: {exc}", file=sys.stderr)
+        # One line, whatever the arguments hold (one may contain a newline).
+        print(f"hytaq-sitl: error: {exc}".replace("\n", "\\n"), file=sys.stderr)
         return 2
     stop = {"flag": False}
 
