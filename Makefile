@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run lint test test-fast bench range clean
+.PHONY: run lint test test-fast test-fuzz bench range clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ test: lint
 # The inner loop: no emulator process, no third-party client, nothing slow.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not e2e and not peer and not slow" $(PYTEST_ARGS)
+
+# The fuzz tests for longer: HYTAQ_FUZZ_EXAMPLES examples each (the suite runs a
+# few hundred); an input that fails is written to tests/fuzz_corpus/<target>/.
+HYTAQ_FUZZ_EXAMPLES ?= 20000
+test-fuzz: $(STAMP)
+	HYTAQ_FUZZ_EXAMPLES=$(HYTAQ_FUZZ_EXAMPLES) HYTAQ_FUZZ_RECORD=1 $(BIN)/python -m pytest -q \
+		--hypothesis-show-statistics --durations=0 tests/test_fuzz_*.py $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench.py

@@ -98,7 +98,7 @@ def check_build(vector: list[str], root: Path) -> None:
     assert duration is None or duration >= 0
 
 
-@fuzz_settings(300)
+@fuzz_settings(600)
 @given(options=st.lists(option, max_size=8))
 def test_any_command_line_builds_or_is_one_line_exit_2(scratch, options):
     vector = [a for opt in options for a in opt]

@@ -96,7 +96,7 @@ def param_file(draw: st.DrawFn) -> bytes:
     return data
 
 
-@fuzz_settings(400)
+@fuzz_settings(1000)
 @given(data=param_file(), suffix=st.sampled_from([".parm", ".param"]))
 def test_any_parameter_file_gives_values_or_a_file_line_error(scratch, data, suffix):
     path = scratch / f"defaults{suffix}"
@@ -158,7 +158,7 @@ def tlog(draw: st.DrawFn) -> bytes:
     return bytes(out)
 
 
-@fuzz_settings(300)
+@fuzz_settings(600)
 @given(data=st.one_of(tlog(), st.binary(max_size=400)))
 def test_any_tlog_gives_a_script_or_a_file_line_error(scratch, data):
     path = scratch / "flight.tlog"
@@ -167,7 +167,7 @@ def test_any_tlog_gives_a_script_or_a_file_line_error(scratch, data):
         check_rc_file(path)
 
 
-@fuzz_settings(150)
+@fuzz_settings(300)
 @given(data=st.binary(max_size=400))
 def test_any_bytes_as_csv_give_a_script_or_a_file_line_error(scratch, data):
     path = scratch / "rc.csv"

@@ -166,7 +166,7 @@ def check_parser(stream: Stream, chunks: list[bytes]) -> dict[str, int]:
     return dropped
 
 
-@fuzz_settings(400)
+@fuzz_settings(1000)
 @given(segments=st.lists(segment, max_size=12), sizes=chunk_sizes)
 def test_frame_parser_decodes_every_intact_frame_once(segments, sizes):
     assume(no_chance_message(segments))
@@ -175,7 +175,7 @@ def test_frame_parser_decodes_every_intact_frame_once(segments, sizes):
         check_parser(stream, chunks_of(stream.data, sizes))
 
 
-@fuzz_settings(200)
+@fuzz_settings(500)
 @given(data=st.binary(max_size=3000), sizes=chunk_sizes)
 def test_frame_parser_takes_any_bytes(data, sizes):
     with recorded("mavlink", "any_bytes", data):
@@ -199,7 +199,7 @@ def check_reassembly(stream: Stream, chunks: list[bytes]) -> None:
     check_parser(stream, passed)
 
 
-@fuzz_settings(300)
+@fuzz_settings(800)
 @given(segments=st.lists(segment, max_size=12), sizes=chunk_sizes)
 def test_reassembly_passes_every_frame_on_whole(segments, sizes):
     assume(no_chance_message(segments))
@@ -217,7 +217,7 @@ def _read_until(endpoint: TcpServerEndpoint | UdpInEndpoint, want: int) -> bytes
     return bytes(got)
 
 
-@fuzz_settings(25)
+@fuzz_settings(100)
 @given(segments=st.lists(segment, max_size=8), sizes=chunk_sizes)
 def test_tcp_endpoint_over_loopback(segments, sizes):
     assume(no_chance_message(segments))
@@ -249,7 +249,7 @@ def _drain_udp(endpoint: UdpInEndpoint) -> bytes:
     return bytes(got)
 
 
-@fuzz_settings(25)
+@fuzz_settings(100)
 @given(segments=st.lists(segment, max_size=8), sizes=chunk_sizes)
 def test_udp_endpoint_over_loopback(segments, sizes):
     """Datagrams are the chunks; the peer is set only once a valid message came."""

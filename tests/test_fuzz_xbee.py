@@ -157,7 +157,7 @@ def check(stream: Stream, escaped: bool, sizes: list[int], gaps: list[bool], exa
         assert frame_drops <= stream.data.count(START) + k, drops
 
 
-@fuzz_settings(300)
+@fuzz_settings(800)
 @given(data=st.data(), escaped=st.booleans(), sizes=st.lists(st.integers(1, 700), min_size=1, max_size=6))
 def test_valid_frames_come_out_once_whatever_surrounds_them(data, escaped, sizes):
     segs = data.draw(segments(escaped))
@@ -167,7 +167,7 @@ def test_valid_frames_come_out_once_whatever_surrounds_them(data, escaped, sizes
         check(stream, escaped, sizes, [False])
 
 
-@fuzz_settings(200)
+@fuzz_settings(500)
 @given(raw=st.binary(max_size=3000), escaped=st.booleans(),
        sizes=st.lists(st.integers(1, 700), min_size=1, max_size=6),
        gaps=st.lists(st.booleans(), min_size=1, max_size=6))

@@ -22,7 +22,8 @@ second quarter's), the loops equal to simulated time x SCHED_LOOP_RATE, no
 PM missing and no gap in the SIM messages, exit code 0, every client served
 (replies to each parameter request, UDP datagrams and radio frames seen).
 
-    python tools/soak.py [--duration 3600] [--speedup 0] [--rc-file FILE] [--keep DIR]
+    python tools/soak.py [--duration 3600] [--speedup 0] [--rc-file FILE]
+                         [--param 'SCHED_LOOP_RATE 400'] [--keep DIR]
 
 Prints a JSON summary; exit 0 if every check passed, 1 if one failed.
 """
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
@@ -56,7 +58,8 @@ HYTAQ_SITL = Path(sys.executable).with_name("hytaq-sitl")
 PM_PERIOD_US = 1_000_000
 #: Seconds of simulated time between the end of the RC file and its next loop.
 LOOP_PAUSE_S = 4.0
-SOAK_PARAMS = "BATT_FS_LOW_ACT 0\nBATT_FS_CRT_ACT 0\n"
+#: The battery failsafes and the arming voltage off: every cycle of the hour arms and flies.
+SOAK_PARAMS = "BATT_FS_LOW_ACT 0\nBATT_FS_CRT_ACT 0\nBATT_LOW_VOLT 0\nBATT_CRT_VOLT 0\n"
 M = mavlink
 
 
@@ -184,16 +187,24 @@ def read_log(path: Path) -> dict[str, Any]:
     loops = 0
     rates: set[int] = set()
     sim_times: list[int] = []
+    arms = 0
+    top_m = rolling_s = 0.0
     while True:
-        msg = log.recv_match(type=["PM", "SIM"])
+        msg = log.recv_match(type=["PM", "SIM", "ARM"])
         if msg is None:
             break
-        if msg.get_type() == "PM":
+        kind = msg.get_type()
+        if kind == "PM":
             pm_times.append(msg.TimeUS)
             loops += msg.NL
             rates.add(msg.LR)
-        else:
+        elif kind == "SIM":
             sim_times.append(msg.TimeUS)
+            top_m = max(top_m, -msg.PD)
+            if msg.Gnd and math.hypot(msg.VN, msg.VE) > 0.5:
+                rolling_s += SIM_LOG_PERIOD_US / 1e6
+        elif msg.ArmState:
+            arms += 1
     pm_gaps = [b - a for a, b in zip(pm_times, pm_times[1:]) if b - a != PM_PERIOD_US]
     sim_gaps = [b - a for a, b in zip(sim_times, sim_times[1:]) if b - a != SIM_LOG_PERIOD_US]
     return {
@@ -201,6 +212,7 @@ def read_log(path: Path) -> dict[str, Any]:
         "pm_last_us": pm_times[-1] if pm_times else None, "pm_irregular_gaps_us": pm_gaps[:10],
         "loops_logged": loops, "loop_rates_hz": sorted(rates),
         "sim_count": len(sim_times), "sim_irregular_gaps_us": sim_gaps[:10],
+        "arms": arms, "highest_m": round(top_m, 2), "rolling_s": round(rolling_s, 1),
     }
 
 
@@ -213,14 +225,16 @@ def quarter_means(samples: list[tuple[float, int]], duration_s: float) -> list[f
     return out
 
 
-def soak(duration_s: float, speedup: float, rc_file: Path, state_dir: Path, rss_tolerance: float) -> dict[str, Any]:
+def soak(duration_s: float, speedup: float, rc_file: Path, state_dir: Path, rss_tolerance: float,
+         params: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Run the soak in `state_dir` (`params`: extra ``NAME VALUE`` defaults lines); the summary."""
     seen = Clients()
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
     udp.setblocking(False)
     state_dir.mkdir(parents=True, exist_ok=True)
     (state_dir / "rc.csv").write_text(looped_rc(rc_file, duration_s))
-    (state_dir / "soak.parm").write_text(SOAK_PARAMS)
+    (state_dir / "soak.parm").write_text(SOAK_PARAMS + "".join(f"{line}\n" for line in params))
     args = ["--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}", "--tcp", "127.0.0.1:0", "--no-out",
             "--out", f"udpout:127.0.0.1:{udp.getsockname()[1]}", "--xbee", "tcp:127.0.0.1:0",
             "--rc-file", str(state_dir / "rc.csv"), "--defaults", str(DEFAULT_PARAMS),
@@ -274,6 +288,7 @@ def soak(duration_s: float, speedup: float, rc_file: Path, state_dir: Path, rss_
         "param_requests_answered": seen.param_requests > 0 and seen.param_replies >= seen.param_requests - 1,
         "udp_listener_fed": seen.udp_datagrams > 0,
         "xbee_frames_received": seen.xbee_frames > 0,
+        "flew_and_rolled": figures.get("highest_m", 0) > 1.0 and figures.get("rolling_s", 0) > 0,
     }
     return {
         "simulated_s": duration_s, "speedup": speedup, "wall_s": round(wall_s, 1),
@@ -294,15 +309,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rc-file", type=Path, default=data_path(EXAMPLES, "demo_mission.csv"),
                    help="CSV RC file looped end to end (default examples/demo_mission.csv)")
     p.add_argument("--rss-tolerance", type=float, default=0.05, help="allowed RSS change, a fraction (default 0.05)")
+    p.add_argument("--param", action="append", default=[], metavar="'NAME VALUE'",
+                   help="an extra parameter default, e.g. 'SCHED_LOOP_RATE 400' (repeatable)")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="state directory to keep (log, stderr)")
     args = p.parse_args(argv)
     if not (args.duration >= 8 and args.duration < float("inf")):
         p.error("--duration must be a finite number of seconds >= 8")
     if args.keep is not None:
-        summary = soak(args.duration, args.speedup, args.rc_file, args.keep, args.rss_tolerance)
+        summary = soak(args.duration, args.speedup, args.rc_file, args.keep, args.rss_tolerance, tuple(args.param))
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            summary = soak(args.duration, args.speedup, args.rc_file, Path(tmp), args.rss_tolerance)
+            summary = soak(args.duration, args.speedup, args.rc_file, Path(tmp), args.rss_tolerance,
+                           tuple(args.param))
     print(json.dumps(summary, indent=2))
     return 0 if summary["ok"] else 1
 
