@@ -489,9 +489,10 @@ def _parse_line(text: str) -> tuple[str, float] | str | None:
         return f"{name}: missing value"
     if len(fields) > 2:
         return f"{name}: unexpected text after the value: {_quote(' '.join(fields[2:]))}"
-    if not _NUMBER_RE.match(fields[1]):
+    value = float(fields[1]) if _NUMBER_RE.match(fields[1]) else math.inf
+    if not math.isfinite(value):  # not a number, or one too large for a float (1e999)
         return f"{name}: value {_quote(fields[1])} is not a finite number"
-    return name, float(fields[1])
+    return name, value
 
 
 def parse_param_file(path: str | os.PathLike[str]) -> list[tuple[str, float, int]]:
