@@ -140,18 +140,19 @@ def check(stream: Stream, escaped: bool, sizes: list[int], gaps: list[bool], exa
     assert _CountingBuffer.finds <= FINDS_PER_BYTE * len(stream.data) + FINDS_PER_CHUNK * 2 * k
     assert parser.frames_ok == len(out)
     drops = parser.drops
+    # API 1 only: a damaged frame that passes its checksum by chance.
+    extras = [f for f in out if f not in stream.intact]
     if exact and not any(gaps):
         if escaped:
             assert out == stream.intact
         else:
-            extras = [f for f in out if f not in stream.intact]
             it = iter(out)
             assert extras or all(f in it for f in stream.intact)
     if exact and stream.bad_bytes == 0 and not any(gaps):
         assert not any(drops.values()), drops
     elif stream.bad_bytes:
         if exact:
-            assert sum(drops.values()) >= 1 or len(out) > len(stream.intact), drops
+            assert sum(drops.values()) >= 1 or (extras and not escaped), drops
         assert drops["garbage"] <= stream.bad_bytes
         frame_drops = sum(drops.values()) - drops["garbage"]
         assert frame_drops <= stream.data.count(START) + k, drops
