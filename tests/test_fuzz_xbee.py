@@ -153,7 +153,8 @@ def check(stream: Stream, escaped: bool, sizes: list[int], gaps: list[bool], exa
     elif stream.bad_bytes:
         if exact:
             assert sum(drops.values()) >= 1 or (extras and not escaped), drops
-        assert drops["garbage"] <= stream.bad_bytes
+        if escaped or not extras:  # a chance frame leaves the rest of what it took as garbage
+            assert drops["garbage"] <= stream.bad_bytes
         frame_drops = sum(drops.values()) - drops["garbage"]
         assert frame_drops <= stream.data.count(START) + k, drops
 
