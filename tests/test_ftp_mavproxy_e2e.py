@@ -60,10 +60,11 @@ def test_mavproxy_loads_parameters_by_ftp_and_gets_a_log(tmp_path):
             mp.sendline(f"ftp get logs/{log.name} {out}")
             mp.expect(r"Wrote (\d+) bytes")
             assert int(mp.match.group(1)) == len(expected)
-            assert out.read_bytes() == expected
+            # MAVProxy says "Wrote" before it closes the file: read it once the next command is answered.
             mp.sendline("ftp crc logs/" + log.name)
             mp.expect(r"crc: \S+ 0x([0-9a-f]{8})")
             assert int(mp.match.group(1), 16) == zlib.crc32(expected, 0xFFFFFFFF) ^ 0xFFFFFFFF
+            assert out.read_bytes() == expected
         finally:
             mp.close(force=True)
         link.close()
