@@ -22,13 +22,13 @@ import numbers
 import os
 import re
 import struct
-import tempfile
 from collections import ChainMap
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeAlias, TypeGuard
 
+from .atomic_file import fsync_dir, write_atomically
 from .enums import Severity
 from .param_checks import ParamCheck
 
@@ -523,14 +523,6 @@ def parse_param_file(path: str | os.PathLike[str]) -> list[tuple[str, float, int
     return entries
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 #: Errors a save can recover from by giving up the store's reserve: out of
 #: file descriptors (process or system) or of disk space (device or quota).
 _RESERVE_ERRORS = frozenset({errno.EMFILE, errno.ENFILE, errno.ENOSPC, errno.EDQUOT})
@@ -655,7 +647,7 @@ class ParamStore:
         os.rename(self.path, aside)
         self._corrupt_in_place = False
         try:
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         except OSError:
             pass  # moved all the same; at worst a crash now brings it back, still corrupt
         return aside.name
@@ -719,7 +711,7 @@ class ParamStore:
         """Erase the store (``--wipe``); corrupt copies kept aside stay."""
         if self.path.exists():
             self.path.unlink()
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         self._on_disk = self.HEADER
 
     def render(self) -> str:
@@ -769,18 +761,7 @@ class ParamStore:
             if self.path.exists():
                 self._move_corrupt_aside()
             self._corrupt_in_place = False
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as tmp:
-                os.fchmod(tmp.fileno(), 0o644)
-                tmp.write(text)
-                tmp.flush()
-                os.fsync(tmp.fileno())
-            os.replace(tmp_name, self.path)
-        except BaseException:
-            Path(tmp_name).unlink(missing_ok=True)
-            raise
-        _fsync_dir(directory)
+        write_atomically(self.path, text, 0o644)
 
     def poll(self, now_s: float) -> tuple[Severity, str] | None:
         """Flush when due; call often with simulated time.

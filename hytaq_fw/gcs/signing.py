@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hytaq_fw.atomic_file import write_atomically
 from hytaq_fw.mavlink_framing import IFLAG_SIGNED, STX_V2
 
 KEY_BYTES = 32
@@ -193,25 +193,9 @@ class SigningStore:
 
     def save(self, stored: StoredKey) -> None:
         """Write the store atomically (temporary file, fsync, rename); raises OSError."""
-        directory = self.path.parent
-        directory.mkdir(parents=True, exist_ok=True)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         text = f"{_HEADER}key {stored.key.hex()}\ntimestamp {stored.timestamp}\n"
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "w", encoding="ascii") as tmp:
-                os.fchmod(tmp.fileno(), 0o600)
-                tmp.write(text)
-                tmp.flush()
-                os.fsync(tmp.fileno())
-            os.replace(tmp_name, self.path)
-        except BaseException:
-            Path(tmp_name).unlink(missing_ok=True)
-            raise
-        dir_fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_atomically(self.path, text, 0o600, encoding="ascii")
 
 
 class Signing:
