@@ -14,7 +14,7 @@ import asyncio
 import json
 import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -146,14 +146,19 @@ async def run(port: int) -> None:
         param.destroy()
 
 
-def main() -> int:
+def run_client(client: Coroutine[Any, Any, None]) -> int:
+    """Run one client to its end: "done", or "error" naming what failed; the exit code."""
     try:
-        asyncio.run(run(int(sys.argv[1])))
+        asyncio.run(client)
     except Exception as e:  # the report names the step that failed
         report("error", error=f"{type(e).__name__}: {e}")
         return 1
     report("done")
     return 0
+
+
+def main() -> int:
+    return run_client(run(int(sys.argv[1])))
 
 
 if __name__ == "__main__":

@@ -9,20 +9,15 @@ step (``{"step": name, ...}``; a failure prints ``"error"`` and exits 1).
 
 from __future__ import annotations
 
-import asyncio
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.ftp import FtpAsync
+from mavsdk_client import report, run_client
 
 DISCOVERY_TIMEOUT_S = 30.0
-
-
-def report(step: str, **fields: Any) -> None:
-    print(json.dumps({"step": step, **fields}), flush=True)
 
 
 async def finish(updates: Any) -> None:
@@ -64,13 +59,7 @@ async def run(port: int, remote_log: str, work: Path) -> None:
 
 
 def main() -> int:
-    try:
-        asyncio.run(run(int(sys.argv[1]), sys.argv[2], Path(sys.argv[3])))
-    except Exception as e:  # the report names the step that failed
-        report("error", error=f"{type(e).__name__}: {e}")
-        return 1
-    report("done")
-    return 0
+    return run_client(run(int(sys.argv[1]), sys.argv[2], Path(sys.argv[3])))
 
 
 if __name__ == "__main__":

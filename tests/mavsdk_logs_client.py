@@ -9,22 +9,15 @@ native calls block in C, so the test runs this in a subprocess under a timeout.
 
 from __future__ import annotations
 
-import asyncio
-import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync, LogFilesResult
+from mavsdk_client import report, run_client
 
 DISCOVERY_TIMEOUT_S = 30.0
-
-
-def report(step: str, **fields: Any) -> None:
-    """One step's findings as a JSON line."""
-    print(json.dumps({"step": step, **fields}), flush=True)
 
 
 async def run(port: int, out_dir: Path) -> None:
@@ -49,13 +42,7 @@ async def run(port: int, out_dir: Path) -> None:
 
 
 def main() -> int:
-    try:
-        asyncio.run(run(int(sys.argv[1]), Path(sys.argv[2])))
-    except Exception as e:  # the report names the step that failed
-        report("error", error=f"{type(e).__name__}: {e}")
-        return 1
-    report("done")
-    return 0
+    return run_client(run(int(sys.argv[1]), Path(sys.argv[2])))
 
 
 if __name__ == "__main__":
